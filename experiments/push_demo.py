@@ -1,0 +1,128 @@
+"""Stand from the keyframe, optionally push once, and report whether the robot fell.
+
+    python experiments/push_demo.py --impulse-ns 0.3 --direction-deg 0 --seconds 2 --json
+    python experiments/push_demo.py --engine mujoco --impulse-ns 0.6
+
+Direction 0 pushes from behind toward +x, 90 toward +y. Prints one JSON object with --json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+
+import numpy as np
+
+from pushrec_jax import config as config_lib
+
+# A fall: torso tilted past 45 deg or torso origin below half its standing height.
+FALL_TILT_DEG = 45.0
+FALL_HEIGHT_FRACTION = 0.5
+
+
+def parse_args(argv):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--seconds", type=float, default=2.0, help="simulated time (s)")
+    p.add_argument("--impulse-ns", type=float, default=0.0, help="push impulse |J| (N*s)")
+    p.add_argument("--direction-deg", type=float, default=0.0,
+                   help="push direction: 0 from behind toward +x, 90 toward +y")
+    p.add_argument("--push-time-s", type=float, default=0.5, help="when the push lands (s)")
+    p.add_argument("--engine", choices=("mjx", "mujoco"), default="mjx")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="A.B=V",
+                   help="config override, e.g. sim.dt_s=0.001 (repeatable)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    args = p.parse_args(argv)
+    try:
+        cfg = config_lib.apply_overrides(config_lib.Config(), args.overrides).validate()
+    except config_lib.ConfigError as err:
+        p.exit(2, f"push_demo: {err}\n")
+    for name in ("seconds", "impulse_ns", "push_time_s"):
+        v = getattr(args, name)
+        if not math.isfinite(v) or v < 0 or (name == "seconds" and v == 0):
+            p.exit(2, f"push_demo: --{name.replace('_', '-')} must be a "
+                      f"{'positive' if name == 'seconds' else 'non-negative'} number, got {v}\n")
+    if not math.isfinite(args.direction_deg):
+        p.exit(2, f"push_demo: --direction-deg must be finite, got {args.direction_deg}\n")
+    if args.push_time_s >= args.seconds and args.impulse_ns > 0:
+        p.exit(2, f"push_demo: --push-time-s {args.push_time_s} is not within --seconds "
+                  f"{args.seconds}\n")
+    return args, cfg
+
+
+def run_mujoco(robot, n_steps, push_step, impulse):
+    import mujoco
+
+    from pushrec_jax import physics
+
+    m, spec = robot.model, robot.spec
+    d = mujoco.MjData(m)
+    d.qpos[:] = spec.qpos_stand
+    mujoco.mj_forward(m, d)
+    height, zz = np.empty(n_steps), np.empty(n_steps)
+    for i in range(n_steps):
+        physics.mj_step(m, spec, d, spec.q_stand, 1.0, impulse if i == push_step else None)
+        height[i] = d.xpos[spec.torso_body_id, 2]
+        zz[i] = d.xmat[spec.torso_body_id, 8]
+    return height, zz
+
+
+def run_mjx(robot, n_steps, push_step, impulse):
+    import jax
+    import jax.numpy as jnp
+
+    from pushrec_jax import physics
+
+    spec = robot.spec
+    q_target = jnp.asarray(spec.q_stand, jnp.float32)
+
+    def body(data, i):
+        imp = jnp.where(i == push_step, jnp.asarray(impulse, jnp.float32), 0.0)
+        data = physics.mjx_step(robot.mjx_model, spec, data, q_target, 1.0, imp)
+        return data, (data.xpos[spec.torso_body_id, 2], data.xmat[spec.torso_body_id, 2, 2])
+
+    rollout = jax.jit(lambda d: jax.lax.scan(body, d, jnp.arange(n_steps))[1])
+    height, zz = rollout(physics.mjx_stand_data(robot))
+    return np.asarray(height), np.asarray(zz)
+
+
+def main(argv=None) -> int:
+    args, cfg = parse_args(sys.argv[1:] if argv is None else argv)
+    from pushrec_jax import robot as robot_lib
+
+    t0 = time.perf_counter()
+    robot = robot_lib.load(dt_s=cfg.sim.dt_s)
+    dt = robot.model.opt.timestep
+    n_steps = int(round(args.seconds / dt))
+    push_step = int(round(args.push_time_s / dt)) if args.impulse_ns > 0 else -1
+    a = math.radians(args.direction_deg)
+    impulse = args.impulse_ns * np.array([math.cos(a), math.sin(a)])
+    run = run_mjx if args.engine == "mjx" else run_mujoco
+    height, zz = run(robot, n_steps, push_step, impulse)
+    tilt_deg = np.degrees(np.arccos(np.clip(zz, -1.0, 1.0)))
+    fell = bool(np.any(tilt_deg > FALL_TILT_DEG)
+                or np.any(height < FALL_HEIGHT_FRACTION * robot.spec.torso_height_m)
+                or not np.all(np.isfinite(height)))
+    report = {
+        "engine": args.engine,
+        "seconds": args.seconds,
+        "impulse_ns": args.impulse_ns,
+        "direction_deg": args.direction_deg,
+        "push_time_s": args.push_time_s if push_step >= 0 else None,
+        "fell": fell,
+        "max_tilt_deg": round(float(np.nanmax(tilt_deg)), 3),
+        "final_height_m": round(float(height[-1]), 4),
+        "wall_s": round(time.perf_counter() - t0, 2),
+    }
+    if args.json:
+        print(json.dumps(report))
+    else:
+        for k, v in report.items():
+            print(f"{k:>15}: {v}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

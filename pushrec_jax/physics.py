@@ -1,0 +1,68 @@
+"""One physics step of the robot under its servos, in MJX and in MuJoCo C.
+
+The servo model (Dynamixel position control): every physics step, each joint gets
+    tau = clip(kp * kp_scale * (q_target - q), -tau_max, tau_max)
+through a torque actuator, with the motor's back-EMF damping and the gearbox armature in the
+MJCF joint (integrated implicitly by MuJoCo). Running the P law here instead of in a MuJoCo
+position actuator lets the step strategy lower one leg's gain (`kp_scale`) at run time
+without touching the compiled model.
+
+The push: an impulse J (N*s, horizontal) becomes the force J / dt on the torso at its centre
+of mass (`xfrc_applied`, which MuJoCo applies at the body's CoM) for exactly one step.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+from pushrec_jax import robot as robot_lib
+from pushrec_jax.robot import RobotSpec
+
+
+def servo_torque(spec: RobotSpec, q, q_target, kp_scale):
+    """Joint torques (N*m, (..., 20)) from the P law; q, q_target in role order (rad)."""
+    lo, hi = spec.joint_range[:, 0], spec.joint_range[:, 1]
+    err = jnp.clip(q_target, lo, hi) - q  # the servo's travel bounds its goal position
+    return jnp.clip(spec.servo_kp * kp_scale * err, -spec.tau_max, spec.tau_max)
+
+
+def push_xfrc(spec: RobotSpec, nbody: int, impulse_ns, dt_s):
+    """`xfrc_applied` (nbody, 6) that delivers the horizontal impulse J (2,) within one step."""
+    return jnp.zeros((nbody, 6)).at[spec.torso_body_id, :2].set(jnp.asarray(impulse_ns) / dt_s)
+
+
+def mjx_step(mjx_model, spec: RobotSpec, data, q_target, kp_scale, impulse_ns=(0.0, 0.0)):
+    """One MJX physics step with the servo law; `impulse_ns` (2,) is delivered in this step."""
+    q = data.qpos[spec.qpos_adr]
+    ctrl = jnp.zeros(mjx_model.nu).at[spec.actuator_ids].set(
+        servo_torque(spec, q, q_target, kp_scale))
+    xfrc = push_xfrc(spec, mjx_model.nbody, impulse_ns, mjx_model.opt.timestep)
+    return robot_lib.mjx().step(mjx_model, data.replace(ctrl=ctrl, xfrc_applied=xfrc))
+
+
+def mj_step(model: mujoco.MjModel, spec: RobotSpec, data: mujoco.MjData, q_target,
+            kp_scale=1.0, impulse_ns=None) -> None:
+    """The same step in MuJoCo C (NumPy, in place). `impulse_ns` pushes during this step."""
+    q = data.qpos[spec.qpos_adr]
+    err = np.clip(q_target, spec.joint_range[:, 0], spec.joint_range[:, 1]) - q
+    data.ctrl[spec.actuator_ids] = np.clip(spec.servo_kp * kp_scale * err,
+                                           -spec.tau_max, spec.tau_max)
+    data.xfrc_applied[:] = 0.0
+    if impulse_ns is not None:
+        data.xfrc_applied[spec.torso_body_id, :2] = np.asarray(impulse_ns) / model.opt.timestep
+    mujoco.mj_step(model, data)
+
+
+def mjx_stand_data(robot, qpos=None):
+    """MJX data at the standing keyframe (or `qpos`), kinematics computed."""
+    data = mujoco.MjData(robot.model)
+    data.qpos[:] = robot.spec.qpos_stand if qpos is None else qpos
+    mujoco.mj_forward(robot.model, data)
+    return robot_lib.mjx().put_data(robot.model, data)
+
+
+def torso_tilt_rad(xmat):
+    """Angle between a body's z axis and the world vertical, from its rotation (..., 3, 3)."""
+    return jnp.arccos(jnp.clip(xmat[..., 2, 2], -1.0, 1.0))

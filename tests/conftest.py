@@ -1,0 +1,60 @@
+"""Shared fixtures: one robot, one compiled MJX rollout per session, JAX's persistent cache."""
+
+import os
+from pathlib import Path
+
+import jax
+import pytest
+
+_CACHE = Path(os.environ.get("JAX_COMPILATION_CACHE_DIR",
+                             Path(__file__).resolve().parent.parent / ".cache" / "jax"))
+jax.config.update("jax_compilation_cache_dir", str(_CACHE))
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+
+from pushrec_jax import robot as robot_lib  # noqa: E402
+
+
+@pytest.fixture(scope="session")
+def robot():
+    return robot_lib.load()
+
+
+@pytest.fixture(scope="session")
+def spec(robot):
+    return robot.spec
+
+
+CHUNK = 250  # physics steps per compiled MJX chunk (0.5 s at dt 0.002)
+
+
+@pytest.fixture(scope="session")
+def mjx_chunk(robot):
+    """One compiled MJX rollout of CHUNK servo steps holding the stand pose.
+
+    (data, impulse_ns (2,), push_step) -> (data, (qpos, torso xpos, torso xmat, sole xpos)),
+    the impulse delivered at step `push_step` of the chunk (-1: none). Shared by every MJX
+    test that stands or pushes, so MJX compiles once per session.
+    """
+    import jax.numpy as jnp
+
+    from pushrec_jax import physics
+
+    spec = robot.spec
+    q_target = jnp.asarray(spec.q_stand, jnp.float32)
+
+    def body(carry, i):
+        data, impulse, push_step = carry
+        imp = jnp.where(i == push_step, impulse, 0.0)
+        data = physics.mjx_step(robot.mjx_model, spec, data, q_target, 1.0, imp)
+        out = (data.qpos, data.xpos[spec.torso_body_id], data.xmat[spec.torso_body_id],
+               data.site_xpos[spec.sole_site_ids])
+        return (data, impulse, push_step), out
+
+    @jax.jit
+    def chunk(data, impulse, push_step):
+        (data, _, _), trace = jax.lax.scan(
+            body, (data, jnp.asarray(impulse, jnp.float32), push_step), jnp.arange(CHUNK))
+        return data, trace
+
+    return chunk

@@ -1,0 +1,41 @@
+"""Config: overrides with type checks, JSON round trip, one-line errors at config time."""
+
+import pytest
+
+from pushrec_jax import config as config_lib
+from pushrec_jax.config import Config, ConfigError
+
+
+def test_override_and_json_round_trip():
+    cfg = config_lib.apply_overrides(Config(), ["sim.dt_s=0.001", "sim.control_hz=50"])
+    assert cfg.sim.dt_s == 0.001 and cfg.sim.substeps == 20
+    assert config_lib.from_json(config_lib.to_json(cfg)) == cfg
+
+
+@pytest.mark.parametrize("assignment, words", [
+    ("sim.dt=0.1", "unknown config key 'sim.dt'"),
+    ("simulation.dt_s=0.1", "unknown config key"),
+    ("sim.dt_s=fast", "expected a number"),
+    ("sim", "section.field=value"),
+    ("sim=1", "is a section"),
+])
+def test_bad_overrides_name_the_field(assignment, words):
+    with pytest.raises(ConfigError) as err:
+        config_lib.apply_overrides(Config(), [assignment])
+    assert words in str(err.value) and "\n" not in str(err.value)
+
+
+def test_control_period_must_be_whole_physics_steps():
+    bad = config_lib.apply_overrides(Config(), ["sim.control_hz=70"])
+    with pytest.raises(ConfigError, match="whole number of physics steps"):
+        bad.validate()
+    with pytest.raises(ConfigError, match="dt_s must be a positive number"):
+        config_lib.apply_overrides(Config(), ["sim.dt_s=-0.002"]).validate()
+
+
+def test_sixty_hz_robot_rate():
+    """The robot's 60 Hz needs a physics step that divides 1/60 s, e.g. 1/600 s."""
+    cfg = config_lib.apply_overrides(Config(), ["sim.control_hz=60", f"sim.dt_s={1 / 600}"])
+    assert cfg.validate().sim.substeps == 10
+    with pytest.raises(ConfigError):
+        config_lib.apply_overrides(Config(), ["sim.control_hz=60"]).validate()
