@@ -75,12 +75,12 @@ def run_mjx(robot, n_steps, push_step, impulse):
 
     from pushrec_jax import physics
 
-    spec = robot.spec
+    spec, model = robot.spec, robot.mjx_model
     q_target = jnp.asarray(spec.q_stand, jnp.float32)
 
     def body(data, i):
         imp = jnp.where(i == push_step, jnp.asarray(impulse, jnp.float32), 0.0)
-        data = physics.mjx_step(robot.mjx_model, spec, data, q_target, 1.0, imp)
+        data = physics.mjx_step(model, spec, data, q_target, 1.0, imp)
         return data, (data.xpos[spec.torso_body_id, 2], data.xmat[spec.torso_body_id, 2, 2])
 
     rollout = jax.jit(lambda d: jax.lax.scan(body, d, jnp.arange(n_steps))[1])

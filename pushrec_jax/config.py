@@ -41,10 +41,86 @@ class SimConfig:
 
 
 @dataclasses.dataclass(frozen=True)
+class SensorConfig:
+    """The robot's sensors (paper Sec. III.B): IMU filter, noise, latency."""
+
+    filter_tau_s: float = 1.0     # complementary filter: gyro trusted below, accel above
+    gyro_noise: float = 0.0       # rad/s, standard deviation per reading
+    accel_noise: float = 0.0      # m/s^2
+    encoder_noise: float = 0.0    # rad
+    latency_ticks: int = 0        # readings reach the controller this many ticks late
+
+    def validate(self) -> None:
+        _positive(self, "filter_tau_s")
+        for n in ("gyro_noise", "accel_noise", "encoder_noise"):
+            v = getattr(self, n)
+            if not (math.isfinite(v) and v >= 0):
+                raise ConfigError(f"sensors.{n} must be >= 0, got {v!r}")
+        if self.latency_ticks not in (0, 1, 2, 3):
+            raise ConfigError(f"sensors.latency_ticks must be 0..3, got {self.latency_ticks!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class WalkConfig:
+    """The periodic LIPM walk (paper Sec. III.A).
+
+    Defaults: the DARwIn-OP walk's published values scaled to our 56 cm robot (lengths by
+    56 / 45.5 = 1.23, times by its square root so the pendulum stays dynamically similar).
+    `None` means "read from the robot model": the standing torso height, the LIPM time
+    constant sqrt(z0 / g) from the standing CoM height, the lateral foot spacing.
+    """
+
+    t_step_s: float = 0.28          # DARwIn-OP 0.25 s * sqrt(1.23)
+    ph1: float = 0.1                # end of DS1 (fraction of the step)
+    ph2: float = 0.9                # start of DS2
+    step_height_m: float = 0.025    # DARwIn-OP 0.035 m (0.043 scaled) lowered: see docs/WALK.md
+    body_height_m: float | None = None   # torso origin above the soles; None: stand keyframe
+    tau_s: float | None = None           # LIPM sqrt(z0/g); None: from the standing CoM height
+    foot_y_m: float | None = None        # sole from the body midline; None: stand keyframe
+    foot_x_m: float = -0.008        # feet this far ahead of the standing torso offset (tuned)
+    support_x_m: float = 0.0        # ZMP point in the support foot, ahead of the sole point
+    support_y_m: float = 0.0        # ZMP point in the support foot, toward the midline
+    body_tilt_rad: float = 0.0      # torso pitch during the walk (forward positive)
+    hip_roll_comp_rad: float = 0.0  # support hip roll added in single support (sag)
+    # Servo compliance compensation: each leg's targets are offset by the joint torques that
+    # the body weight on that foot needs, divided by the P gain, so the legs hold the plan
+    # instead of sagging (1 = full, 0 = off).
+    compliance_comp: float = 1.0
+    # Gyro stabiliser on the support leg: joint += gain * torso rate (rad per rad/s), for
+    # (ankle pitch, ankle roll, hip pitch, hip roll) from (pitch, roll, pitch, roll) rates.
+    gyro_gains: tuple[float, float, float, float] = (0.06, 0.06, 0.03, 0.06)
+    # Foot levelling (paper Sec. II.C): in single support the swing foot is placed for this
+    # share of the torso's measured tilt θ_IMU (roll, pitch), so it lands squarely. Pitch
+    # stays 0 by default: the torso's pitch error then also moves the landing point, and
+    # levelling it out lengthened forward steps by 30 % (docs/WALK.md).
+    swing_level: tuple[float, float] = (0.0, 0.0)
+    vx_limits: tuple[float, float] = (-0.06, 0.15)    # m/s (DARwIn-OP -0.04..0.08, scaled;
+    vy_limits: tuple[float, float] = (-0.05, 0.05)    # m/s  raised to reach the paper's
+    vyaw_limits: tuple[float, float] = (-0.5, 0.5)    # rad/s 12 cm/s)
+    aux_limit_m: float = 0.03       # |torso displacement| from p_aux is capped here
+    aux_return_hz: float = 1.0      # the p_aux displacement relaxes at this natural frequency
+
+    def validate(self) -> None:
+        _positive(self, "t_step_s", "step_height_m", "aux_limit_m", "aux_return_hz")
+        for n in ("body_height_m", "tau_s", "foot_y_m"):
+            if getattr(self, n) is not None:
+                _positive(self, n)
+        if not 0.0 < self.ph1 < self.ph2 < 1.0:
+            raise ConfigError(
+                f"walk: need 0 < ph1 < ph2 < 1, got ph1={self.ph1}, ph2={self.ph2}")
+        for n in ("vx_limits", "vy_limits", "vyaw_limits"):
+            lo, hi = getattr(self, n)
+            if not (math.isfinite(lo) and math.isfinite(hi) and lo <= 0.0 <= hi):
+                raise ConfigError(f"walk.{n} must be finite with lo <= 0 <= hi, got {(lo, hi)}")
+
+
+@dataclasses.dataclass(frozen=True)
 class Config:
     """The whole configuration of a run."""
 
     sim: SimConfig = SimConfig()
+    sensors: SensorConfig = SensorConfig()
+    walk: WalkConfig = WalkConfig()
 
     def validate(self) -> "Config":
         for f in dataclasses.fields(self):

@@ -126,6 +126,8 @@ class RobotSpec:
     total_mass_kg: float
     torso_mass_kg: float
     com_height_m: float        # standing CoM height above the soles
+    com_xy_m: np.ndarray       # (2,) standing CoM in the torso frame (horizontal)
+    leg_distal_mass_kg: np.ndarray  # (6,) mass of the leg below each joint (the joint's body on)
     torso_height_m: float      # standing torso-origin height above the soles
     standing_height_m: float   # standing top of the robot above the soles
     dt_s: float
@@ -282,6 +284,8 @@ def build_spec(model: mujoco.MjModel, desc: RobotDescription = DARWIN_HP) -> Rob
         total_mass_kg=float(model.body_subtreemass[torso]),
         torso_mass_kg=float(model.body_mass[torso]),
         com_height_m=float(data.subtree_com[torso, 2]) - floor_z,
+        com_xy_m=(data.subtree_com[torso] - data.xpos[torso])[:2].copy(),
+        leg_distal_mass_kg=model.body_subtreemass[model.jnt_bodyid[joint_ids[:N_LEG]]].copy(),
         torso_height_m=float(data.xpos[torso, 2]) - floor_z,
         standing_height_m=_top_z(model, data) - floor_z,
         dt_s=float(model.opt.timestep),
@@ -306,7 +310,11 @@ class Robot:
 
     @functools.cached_property
     def mjx_model(self):
-        return mjx().put_model(self.model)
+        import jax  # noqa: PLC0415
+
+        # Concrete arrays even when first asked for inside a trace: the cache outlives it.
+        with jax.ensure_compile_time_eval():
+            return mjx().put_model(self.model)
 
 
 def load(desc: RobotDescription = DARWIN_HP, dt_s: float | None = None) -> Robot:

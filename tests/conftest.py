@@ -40,13 +40,13 @@ def mjx_chunk(robot):
 
     from pushrec_jax import physics
 
-    spec = robot.spec
+    spec, model = robot.spec, robot.mjx_model
     q_target = jnp.asarray(spec.q_stand, jnp.float32)
 
     def body(carry, i):
         data, impulse, push_step = carry
         imp = jnp.where(i == push_step, impulse, 0.0)
-        data = physics.mjx_step(robot.mjx_model, spec, data, q_target, 1.0, imp)
+        data = physics.mjx_step(model, spec, data, q_target, 1.0, imp)
         out = (data.qpos, data.xpos[spec.torso_body_id], data.xmat[spec.torso_body_id],
                data.site_xpos[spec.sole_site_ids])
         return (data, impulse, push_step), out
@@ -58,3 +58,35 @@ def mjx_chunk(robot):
         return data, trace
 
     return chunk
+
+
+WALK_TICKS = 500  # 10 s at 50 Hz: every closed-loop walk test uses this horizon
+
+
+@pytest.fixture(scope="session")
+def walk_cfg():
+    from pushrec_jax import config as config_lib
+
+    return config_lib.Config()
+
+
+@pytest.fixture(scope="session")
+def walk_params(walk_cfg, spec):
+    from pushrec_jax import walk
+
+    return walk.walk_params(walk_cfg.walk, spec)
+
+
+@pytest.fixture(scope="session")
+def walk_batch(robot, walk_cfg):
+    """One compiled MJX closed-loop walk, vmapped over per-world commands and inputs.
+
+    (params, commands (B, T), inputs (B, T)) -> Trace (B, T, ...). Compiled once per
+    batch size; every walk test in the session shares it.
+    """
+    from pushrec_jax import physics, rollout
+
+    one = rollout.make_mjx_rollout(robot, walk_cfg)
+    data0 = physics.mjx_stand_data(robot)
+    key = jax.random.PRNGKey(0)
+    return jax.jit(jax.vmap(lambda p, c, i: one(p, data0, c, i, key)[2], in_axes=(None, 0, 0)))

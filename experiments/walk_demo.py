@@ -1,0 +1,129 @@
+"""Walk the robot with the periodic LIPM walk and report what it did.
+
+    python experiments/walk_demo.py --vx 0.12 --seconds 10 --json
+    python experiments/walk_demo.py --vx 0.12 --seconds 4 --figure docs/figures/walk_forward.png
+    python experiments/walk_demo.py --vyaw 0.2 --engine mujoco
+
+Prints one JSON object with --json: fell, mean_vx, mean_vy (m/s, body frame), mean_vyaw
+(rad/s), lateral_drift_m (sideways travel not asked for), max_tilt_deg, command_clamped.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+
+import numpy as np
+
+from pushrec_jax import config as config_lib
+
+
+def parse_args(argv):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--vx", type=float, default=0.0, help="forward speed command (m/s)")
+    p.add_argument("--vy", type=float, default=0.0, help="sideways speed command (m/s)")
+    p.add_argument("--vyaw", type=float, default=0.0, help="turning rate command (rad/s)")
+    p.add_argument("--seconds", type=float, default=10.0, help="walking time (s)")
+    p.add_argument("--engine", choices=("mjx", "mujoco"), default="mjx")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="A.B=V",
+                   help="config override, e.g. walk.t_step_s=0.3 (repeatable)")
+    p.add_argument("--figure", metavar="PATH.png", help="save ZMP, CoM and footsteps here")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    args = p.parse_args(argv)
+    try:
+        cfg = config_lib.apply_overrides(config_lib.Config(), args.overrides).validate()
+    except config_lib.ConfigError as err:
+        p.exit(2, f"walk_demo: {err}\n")
+    for name in ("vx", "vy", "vyaw", "seconds"):
+        if not math.isfinite(getattr(args, name)):
+            p.exit(2, f"walk_demo: --{name} must be a finite number\n")
+    if args.seconds <= 0:
+        p.exit(2, f"walk_demo: --seconds must be positive, got {args.seconds}\n")
+    if args.figure and not args.figure.endswith(".png"):
+        p.exit(2, f"walk_demo: --figure must name a .png file, got {args.figure}\n")
+    return args, cfg
+
+
+def plot(trace, dt, spec, path, title):
+    """ZMP reference, CoM and footsteps in the floor plane, and both against time.
+
+    The CoM is drawn in the walk frame: shifted by its standing offset from the body point.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from pushrec_jax import walk
+
+    t = np.arange(len(trace.ws)) * dt
+    com = trace.com[:, :2] - (trace.com[0, :2] - trace.body_ref[0, :2])
+    zmp = trace.zmp_ref
+    length, width = spec.foot_size_m
+    ahead = spec.foot_center_m[0]
+    fig, axes = plt.subplots(1, 3, figsize=(14, 4.2), gridspec_kw={"width_ratios": [1.6, 1, 1]})
+    ax = axes[0]
+    for side, colour in ((walk.LEFT, "tab:blue"), (walk.RIGHT, "tab:red")):
+        landed = trace.feet_ref[(trace.ws == walk.DS2) | (trace.ws == walk.STOP), side]
+        spots = np.unique(np.round(landed[:, :2], 4), axis=0)
+        for x, y in spots:
+            ax.add_patch(plt.Rectangle((x - length / 2 + ahead, y - width / 2), length, width,
+                                       fill=False, ec=colour, lw=1))
+        ax.plot([], [], color=colour, label=f"{'left' if side == 0 else 'right'} footsteps")
+    ax.plot(zmp[:, 0], zmp[:, 1], "k-", lw=1, label="reference ZMP")
+    ax.plot(com[:, 0], com[:, 1], "g-", lw=1.5, label="CoM (simulated)")
+    ax.set(xlabel="x (m)", ylabel="y (m)", title=title, aspect="equal")
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.3), ncol=2, fontsize=8)
+    for k, (ax, name) in enumerate(zip(axes[1:], ("x (forward)", "y (lateral)"))):
+        ax.plot(t, zmp[:, k], "k-", lw=1, label="reference ZMP")
+        ax.plot(t, trace.body_ref[:, k], "b--", lw=1, label="LIPM body point")
+        ax.plot(t, com[:, k], "g-", lw=1.5, label="CoM (simulated)")
+        ax.set(xlabel="time (s)", ylabel=f"{name} (m)", title=f"{name} against time")
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main(argv=None) -> int:
+    args, cfg = parse_args(sys.argv[1:] if argv is None else argv)
+    import jax
+
+    from pushrec_jax import physics, rollout, walk
+    from pushrec_jax import robot as robot_lib
+
+    t0 = time.perf_counter()
+    robot = robot_lib.load(dt_s=cfg.sim.dt_s)
+    params = walk.walk_params(cfg.walk, robot.spec)
+    dt = 1.0 / cfg.sim.control_hz
+    n = int(round(args.seconds / dt))
+    commands, inputs = rollout.constant_schedule(
+        n, walk.WalkCommand.make(args.vx, args.vy, args.vyaw, True))
+    if args.engine == "mjx":
+        run = rollout.make_mjx_rollout(robot, cfg)
+        _, _, trace = run(params, physics.mjx_stand_data(robot), commands, inputs,
+                          jax.random.PRNGKey(0))
+        trace = jax.tree.map(np.asarray, trace)
+    else:
+        trace = rollout.mujoco_rollout(robot, cfg, params, commands, inputs)
+    report = rollout.summarize(trace, commands, dt, robot.spec.torso_height_m)
+    report = {"engine": args.engine, "vx": args.vx, "vy": args.vy, "vyaw": args.vyaw,
+              "seconds": args.seconds,
+              **{k: (round(v, 4) if isinstance(v, float) else v) for k, v in report.items()},
+              "wall_s": round(time.perf_counter() - t0, 2)}
+    if args.figure:
+        plot(trace, dt, robot.spec, args.figure,
+             f"walking at vx={args.vx} m/s, {args.seconds:g} s ({args.engine})")
+    if args.json:
+        print(json.dumps(report))
+    else:
+        for k, v in report.items():
+            print(f"{k:>16}: {v}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,168 @@
+"""Closed-loop walk rollouts on MJX and on MuJoCo C: walk tick -> servo substeps -> repeat.
+
+One control tick = `SimConfig.substeps` physics steps holding the walk's joint targets. The
+MJX rollout is one jitted `lax.scan` over ticks (a scan over substeps inside); commands and
+recovery inputs are per-tick arrays, so changing them never recompiles. The MuJoCo C rollout
+runs the same jitted walk tick in a Python loop around `mujoco.mj_step`, the reference engine.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+from pushrec_jax import physics, sensors, walk
+from pushrec_jax.config import Config
+from pushrec_jax.robot import Robot
+
+
+class Trace(NamedTuple):
+    """Per-tick record of a rollout (leading axis: ticks), world frame unless noted."""
+
+    torso_pos: jnp.ndarray   # (T, 3)
+    torso_rot: jnp.ndarray   # (T, 3, 3)
+    com: jnp.ndarray         # (T, 3) whole-robot centre of mass
+    soles: jnp.ndarray       # (T, 2, 3) sole sites
+    ws: jnp.ndarray          # (T,) walk state
+    zmp_ref: jnp.ndarray     # (T, 2) reference ZMP, walk frame
+    body_ref: jnp.ndarray    # (T, 3) body point and yaw, walk frame
+    feet_ref: jnp.ndarray    # (T, 2, 3) foot poses, walk frame
+    clamped: jnp.ndarray     # (T,) the command was clamped
+    finite: jnp.ndarray      # (T,) physics state is finite
+    theta_imu: jnp.ndarray   # (T, 2) IMU roll, pitch estimate
+    theta_foot: jnp.ndarray  # (T, 2) support-foot roll, pitch estimate
+    support: jnp.ndarray     # (T,) support leg
+
+
+def _record(spec, data, out: walk.WalkOutput, obs: sensors.Observation) -> Trace:
+    torso = spec.torso_body_id
+    finite = jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel))
+    return Trace(data.xpos[torso], data.xmat[torso], data.subtree_com[torso],
+                 data.site_xpos[spec.sole_site_ids], out.ws, out.zmp, out.body, out.feet,
+                 out.clamped, finite, obs.theta_imu, obs.theta_foot, out.support)
+
+
+def _noisy(cfg: Config) -> bool:
+    s = cfg.sensors
+    return bool(s.gyro_noise or s.accel_noise or s.encoder_noise)
+
+
+def make_mjx_rollout(robot: Robot, cfg: Config):
+    """Jitted (params, data, commands, inputs, key) -> (data, walk state, Trace).
+
+    Starts the walk and the IMU filter from the standing robot in `data`. commands / inputs:
+    `WalkCommand` / `WalkInputs` with a leading ticks axis (their length sets the horizon).
+    """
+    spec, model, sim = robot.spec, robot.mjx_model, cfg.sim
+    dt_control = 1.0 / sim.control_hz
+    noisy = _noisy(cfg)
+
+    def substeps(data, q_target, kp_scale):
+        def one(d, _):
+            return physics.mjx_step(model, spec, d, q_target, kp_scale), None
+        return jax.lax.scan(one, data, None, length=sim.substeps)[0]
+
+    def tick(carry, xs):
+        params, data, wstate, sstate = carry
+        command, inputs, key = xs
+        reading = sensors.read(spec, data.sensordata)
+        sstate, obs = sensors.update(cfg.sensors, params.leg, sstate, reading, wstate.support,
+                                     dt_control, key if noisy else None)
+        wstate, out = walk.walk_step(params, wstate, command, inputs, obs, dt_control)
+        data = substeps(data, out.q_target, out.kp_scale)
+        return (params, data, wstate, sstate), _record(spec, data, out, obs)
+
+    @jax.jit
+    def rollout(params, data, commands, inputs, key):
+        wstate = walk.initial_state(params)
+        sstate = sensors.init(cfg.sensors, sensors.read(spec, data.sensordata))
+        keys = jax.random.split(key, commands.walk.shape[0])
+        (_, data, wstate, _), trace = jax.lax.scan(
+            tick, (params, data, wstate, sstate), (commands, inputs, keys))
+        return data, wstate, trace
+
+    return rollout
+
+
+def mujoco_rollout(robot: Robot, cfg: Config, params, commands, inputs, key=None) -> Trace:
+    """The same closed loop with MuJoCo C physics (NumPy in, NumPy out)."""
+    spec, m, sim = robot.spec, robot.model, cfg.sim
+    if abs(m.opt.timestep - sim.dt_s) > 1e-12:
+        raise ValueError(f"model timestep {m.opt.timestep} differs from sim.dt_s {sim.dt_s}")
+    dt_control = 1.0 / sim.control_hz
+    noisy = _noisy(cfg)
+    key = jax.random.PRNGKey(0) if key is None else key
+
+    @jax.jit
+    def controller(params, wstate, sstate, sensordata, command, inputs, key):
+        reading = sensors.read(spec, sensordata)
+        sstate, obs = sensors.update(cfg.sensors, params.leg, sstate, reading, wstate.support,
+                                     dt_control, key if noisy else None)
+        wstate, out = walk.walk_step(params, wstate, command, inputs, obs, dt_control)
+        return wstate, sstate, out, obs
+
+    d = mujoco.MjData(m)
+    d.qpos[:] = spec.qpos_stand
+    mujoco.mj_forward(m, d)
+    wstate = walk.initial_state(params)
+    sstate = sensors.init(cfg.sensors, sensors.read(spec, d.sensordata))
+    rows = []
+    n = commands.velocity.shape[0]
+    keys = jax.random.split(key, n)
+    torso = spec.torso_body_id
+    for i in range(n):
+        cmd = jax.tree.map(lambda x: x[i], commands)
+        inp = jax.tree.map(lambda x: x[i], inputs)
+        wstate, sstate, out, obs = controller(params, wstate, sstate, d.sensordata.copy(), cmd,
+                                              inp, keys[i])
+        q_t, kp = np.asarray(out.q_target, np.float64), np.asarray(out.kp_scale, np.float64)
+        for _ in range(sim.substeps):
+            physics.mj_step(m, spec, d, q_t, kp)
+        rows.append(Trace(d.xpos[torso].copy(), d.xmat[torso].reshape(3, 3).copy(),
+                          d.subtree_com[torso].copy(), d.site_xpos[spec.sole_site_ids].copy(),
+                          np.asarray(out.ws), np.asarray(out.zmp), np.asarray(out.body),
+                          np.asarray(out.feet), np.asarray(out.clamped),
+                          np.isfinite(d.qpos).all() and np.isfinite(d.qvel).all(),
+                          np.asarray(obs.theta_imu), np.asarray(obs.theta_foot),
+                          np.asarray(out.support)))
+    return Trace(*[np.stack(x) for x in zip(*rows)])
+
+
+def constant_schedule(n_ticks: int, command: walk.WalkCommand, inputs: walk.WalkInputs | None
+                      = None):
+    """Per-tick arrays holding one command (and inputs, default zero) for `n_ticks`."""
+    inputs = walk.WalkInputs.zero() if inputs is None else inputs
+    tile = lambda x: jnp.broadcast_to(x, (n_ticks,) + jnp.shape(x))  # noqa: E731
+    return jax.tree.map(tile, command), jax.tree.map(tile, inputs)
+
+
+def summarize(trace: Trace, commands: walk.WalkCommand, dt_control: float,
+              torso_height_m: float) -> dict:
+    """Walk metrics: fell, mean body-frame velocities, lateral drift, from a (NumPy) trace."""
+    pos = np.asarray(trace.torso_pos)
+    rot = np.asarray(trace.torso_rot)
+    tilt = np.degrees(np.arccos(np.clip(rot[:, 2, 2], -1, 1)))
+    yaw = np.unwrap(np.arctan2(rot[:, 1, 0], rot[:, 0, 0]))
+    fell = bool(np.any(tilt > 45.0) or np.any(pos[:, 2] < 0.5 * torso_height_m)
+                or not np.all(np.asarray(trace.finite)))
+    com = np.asarray(trace.com)
+    vel = np.diff(com[:, :2], axis=0) / dt_control
+    c, s = np.cos(yaw[1:]), np.sin(yaw[1:])
+    v_fwd = c * vel[:, 0] + s * vel[:, 1]
+    v_lat = -s * vel[:, 0] + c * vel[:, 1]
+    cmd = np.asarray(commands.velocity)[1:]
+    duration = dt_control * len(v_fwd)
+    return {
+        "fell": fell,
+        "max_tilt_deg": float(tilt.max()),
+        "mean_vx": float(v_fwd.mean()),
+        "mean_vy": float(v_lat.mean()),
+        "mean_vyaw": float((yaw[-1] - yaw[0]) / duration),
+        "lateral_drift_m": float(abs(np.sum((v_lat - cmd[:, 1]) * dt_control))),
+        "final_height_m": float(pos[-1, 2]),
+        "command_clamped": bool(np.any(np.asarray(trace.clamped))),
+    }
