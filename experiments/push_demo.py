@@ -1,9 +1,13 @@
-"""Stand from the keyframe, optionally push once, and report whether the robot fell.
+"""Push the robot once and report whether it fell and which strategies fired.
 
-    python experiments/push_demo.py --impulse-ns 0.3 --direction-deg 0 --seconds 2 --json
-    python experiments/push_demo.py --engine mujoco --impulse-ns 0.6
+    python experiments/push_demo.py --impulse-ns 1.2 --recovery default --json
+    python experiments/push_demo.py --impulse-ns 1.2 --recovery none --walk inplace
+    python experiments/push_demo.py --engine mujoco --impulse-ns 0.6     (servos hold the stand)
 
-Direction 0 pushes from behind toward +x, 90 toward +y. Prints one JSON object with --json.
+Direction 0 pushes from behind toward +x, 90 toward +y. With --recovery the trial runs the
+walk controller (STOP, or walking with --walk) and the high-level table in MJX: `none` is the
+bare walk, `default` the hand-tuned table, PATH.npz a table saved with the arrays deadband,
+gain, punch, saturation. Prints one JSON object with --json.
 """
 
 from __future__ import annotations
@@ -13,6 +17,7 @@ import json
 import math
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -31,6 +36,10 @@ def parse_args(argv):
                    help="push direction: 0 from behind toward +x, 90 toward +y")
     p.add_argument("--push-time-s", type=float, default=0.5, help="when the push lands (s)")
     p.add_argument("--engine", choices=("mjx", "mujoco"), default="mjx")
+    p.add_argument("--recovery", default=None, metavar="none|default|PATH.npz",
+                   help="run the walk + recovery controller with this table (MJX)")
+    p.add_argument("--walk", choices=("stop", "inplace", "forward"), default="stop",
+                   help="with --recovery: stand, walk in place or walk forward at 0.12 m/s")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="A.B=V",
                    help="config override, e.g. sim.dt_s=0.001 (repeatable)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
@@ -46,6 +55,12 @@ def parse_args(argv):
                       f"{'positive' if name == 'seconds' else 'non-negative'} number, got {v}\n")
     if not math.isfinite(args.direction_deg):
         p.exit(2, f"push_demo: --direction-deg must be finite, got {args.direction_deg}\n")
+    if args.recovery not in (None, "none", "default") and not (
+            args.recovery.endswith(".npz") and Path(args.recovery).is_file()):
+        p.exit(2, f"push_demo: --recovery must be none, default or an existing .npz file, "
+                  f"got {args.recovery}\n")
+    if args.recovery is not None and args.engine != "mjx":
+        p.exit(2, "push_demo: --recovery runs in MJX; leave --engine at mjx\n")
     if args.push_time_s >= args.seconds and args.impulse_ns > 0:
         p.exit(2, f"push_demo: --push-time-s {args.push_time_s} is not within --seconds "
                   f"{args.seconds}\n")
@@ -88,8 +103,57 @@ def run_mjx(robot, n_steps, push_step, impulse):
     return np.asarray(height), np.asarray(zz)
 
 
+def load_table(name, spec):
+    from pushrec_jax import policy
+
+    if name == "none":
+        return policy.zeros(spec)
+    if name == "default":
+        return policy.default_table(spec)
+    with np.load(name, allow_pickle=False) as z:
+        missing = [f for f in policy.TableParams._fields if f not in z.files]
+        if missing:
+            raise SystemExit(f"push_demo: {name} lacks {', '.join(missing)}")
+        arrays = [np.asarray(z[f], np.float32) for f in policy.TableParams._fields]
+    if any(a.shape != policy.shape(spec) for a in arrays):
+        raise SystemExit(f"push_demo: {name} holds a table of shape {arrays[0].shape}, "
+                         f"the config's table is {policy.shape(spec)}")
+    return policy.TableParams(*arrays)
+
+
+def run_recovery(args, cfg, impulse):
+    import dataclasses
+
+    import jax
+    import jax.numpy as jnp
+
+    from pushrec_jax import env as env_lib
+    from pushrec_jax import trial
+
+    cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, walk=args.walk,
+                                                           trial_s=args.seconds))
+    table = load_table(args.recovery, cfg.table)
+    env = env_lib.PushRecoveryEnv(cfg)
+    push_step = env.push_step(args.push_time_s) if args.impulse_ns > 0 else -1
+    run = jax.jit(lambda j: trial.run(env, table, j, push_step))
+    result, tr = run(jnp.asarray(impulse, jnp.float32))
+    imu = np.degrees(np.abs(np.asarray(tr.theta_imu))).max()
+    fired = np.asarray(result.fired)
+    return {
+        "fell": bool(result.fell),
+        "max_tilt_deg": round(float(imu), 3),   # from θ_IMU, the robot's own estimate
+        "final_height_m": round(float(np.asarray(tr.torso_pos)[-1, 2]), 4),
+        "mean_R": round(float(result.mean_r), 5),
+        "fitness": round(float(result.fitness), 5),
+        "strategies_fired": [n for n, f in zip(("ankle", "hip", "step"), fired) if f],
+    }
+
+
 def main(argv=None) -> int:
     args, cfg = parse_args(sys.argv[1:] if argv is None else argv)
+    from pushrec_jax.jaxsetup import enable_compilation_cache
+
+    enable_compilation_cache()
     from pushrec_jax import robot as robot_lib
 
     t0 = time.perf_counter()
@@ -99,23 +163,26 @@ def main(argv=None) -> int:
     push_step = int(round(args.push_time_s / dt)) if args.impulse_ns > 0 else -1
     a = math.radians(args.direction_deg)
     impulse = args.impulse_ns * np.array([math.cos(a), math.sin(a)])
-    run = run_mjx if args.engine == "mjx" else run_mujoco
-    height, zz = run(robot, n_steps, push_step, impulse)
-    tilt_deg = np.degrees(np.arccos(np.clip(zz, -1.0, 1.0)))
-    fell = bool(np.any(tilt_deg > FALL_TILT_DEG)
-                or np.any(height < FALL_HEIGHT_FRACTION * robot.spec.torso_height_m)
-                or not np.all(np.isfinite(height)))
     report = {
         "engine": args.engine,
         "seconds": args.seconds,
         "impulse_ns": args.impulse_ns,
         "direction_deg": args.direction_deg,
         "push_time_s": args.push_time_s if push_step >= 0 else None,
-        "fell": fell,
-        "max_tilt_deg": round(float(np.nanmax(tilt_deg)), 3),
-        "final_height_m": round(float(height[-1]), 4),
-        "wall_s": round(time.perf_counter() - t0, 2),
     }
+    if args.recovery is not None:
+        report.update(recovery=args.recovery, walk=args.walk,
+                      **run_recovery(args, cfg, impulse))
+    else:
+        run = run_mjx if args.engine == "mjx" else run_mujoco
+        height, zz = run(robot, n_steps, push_step, impulse)
+        tilt_deg = np.degrees(np.arccos(np.clip(zz, -1.0, 1.0)))
+        fell = bool(np.any(tilt_deg > FALL_TILT_DEG)
+                    or np.any(height < FALL_HEIGHT_FRACTION * robot.spec.torso_height_m)
+                    or not np.all(np.isfinite(height)))
+        report.update(fell=fell, max_tilt_deg=round(float(np.nanmax(tilt_deg)), 3),
+                      final_height_m=round(float(height[-1]), 4))
+    report["wall_s"] = round(time.perf_counter() - t0, 2)
     if args.json:
         print(json.dumps(report))
     else:

@@ -90,6 +90,9 @@ def plot(trace, dt, spec, path, title):
 
 def main(argv=None) -> int:
     args, cfg = parse_args(sys.argv[1:] if argv is None else argv)
+    from pushrec_jax.jaxsetup import enable_compilation_cache
+
+    enable_compilation_cache()
     import jax
 
     from pushrec_jax import physics, rollout, walk

@@ -98,10 +98,16 @@ class WalkConfig:
     vy_limits: tuple[float, float] = (-0.05, 0.05)    # m/s  raised to reach the paper's
     vyaw_limits: tuple[float, float] = (-0.5, 0.5)    # rad/s 12 cm/s)
     aux_limit_m: float = 0.03       # |torso displacement| from p_aux is capped here
+    capture_max_step_m: float = 0.10    # capture step: at most this far ahead / behind
+    capture_min_width_m: float = 0.07   # and this wide from the support foot (no crossing:
+    capture_max_width_m: float = 0.18   # the feet are 81 mm wide), at most this wide
     aux_return_hz: float = 1.0      # the p_aux displacement relaxes at this natural frequency
 
     def validate(self) -> None:
-        _positive(self, "t_step_s", "step_height_m", "aux_limit_m", "aux_return_hz")
+        _positive(self, "t_step_s", "step_height_m", "aux_limit_m", "aux_return_hz",
+                  "capture_max_step_m", "capture_min_width_m")
+        if not self.capture_min_width_m < self.capture_max_width_m:
+            raise ConfigError("walk: need capture_min_width_m < capture_max_width_m")
         for n in ("body_height_m", "tau_s", "foot_y_m"):
             if getattr(self, n) is not None:
                 _positive(self, n)
@@ -115,12 +121,106 @@ class WalkConfig:
 
 
 @dataclasses.dataclass(frozen=True)
+class TableSpec:
+    """The high-level table's discretisation of Ŝ (paper eq. 14): its shape, so static.
+
+    Each channel (sagittal, lateral) indexes the table by its own components: |θ_IMU|,
+    |θ_gyro|, |θ_foot| against the bin edges (n edges: n + 1 bins), and optionally the walk
+    state WS, that channel's PS_hip and PS_step.
+    """
+
+    imu_edges: tuple[float, ...] = ()    # rad
+    gyro_edges: tuple[float, ...] = ()   # rad/s
+    foot_edges: tuple[float, ...] = ()   # rad
+    use_ws: bool = False
+    use_ps_hip: bool = False
+    use_ps_step: bool = False
+
+    @property
+    def cells(self) -> tuple[int, ...]:
+        return (len(self.imu_edges) + 1, len(self.gyro_edges) + 1, len(self.foot_edges) + 1,
+                4 if self.use_ws else 1, 2 if self.use_ps_hip else 1,
+                2 if self.use_ps_step else 1)
+
+    def validate(self) -> None:
+        for n in ("imu_edges", "gyro_edges", "foot_edges"):
+            e = getattr(self, n)
+            if any(not (math.isfinite(x) and x > 0) for x in e) or list(e) != sorted(set(e)):
+                raise ConfigError(f"table.{n} must be positive and increasing, got {e!r}")
+
+
+TABLE_PRESETS = {
+    # 1 cell, 72 numbers: what the paper's 20 trials x 100 episodes can train.
+    "small": TableSpec(),
+    # 3 x 3 x 2 x 4 x 2 x 2 = 288 cells: for thousands of trials per episode.
+    "large": TableSpec(imu_edges=(0.05, 0.15), gyro_edges=(0.5, 1.5), foot_edges=(0.05,),
+                       use_ws=True, use_ps_hip=True, use_ps_step=True),
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class RecoveryConfig:
+    """The three low-level strategies (paper Sec. II) and the action's scale."""
+
+    p_aux_max_m: float = 0.03          # ankle: |p_aux| (half the foot is 64 mm)
+    theta_target_max_rad: float = 0.5  # hip: |θ_target|
+    x_capture_max_m: float = 0.10      # step: |x_capture|
+    hip_timeout_s: float = 0.3         # PS_hip = 1 at most this long
+    hip_reach: float = 0.8             # ... or until the hip has moved this share of θ_target
+    hip_return_s: float = 0.2          # then back to the initial angle over this time
+    hip_arms: bool = False             # swing the arms with θ_target (off on the real robot)
+    swing_kp_scale: float = 0.6        # step: swing-leg servo gain during a capture step
+    level_swing: bool = True           # step: level the swing foot with θ_IMU (Sec. II.C)
+
+    def validate(self) -> None:
+        _positive(self, "p_aux_max_m", "theta_target_max_rad", "x_capture_max_m",
+                  "hip_timeout_s", "hip_return_s", "swing_kp_scale", "hip_reach")
+
+
+@dataclasses.dataclass(frozen=True)
+class PushConfig:
+    """The push of a trial: impulse J (N*s) on the torso CoM for one physics step."""
+
+    time_s: float = 0.5                # into the trial
+    impulse_ns: float = 0.0            # |J| (the largest |J| when random)
+    direction_deg: float = 0.0         # 0 from behind toward +x, 90 toward +y
+    random: bool = False               # reset draws |J| in [0, impulse_ns], any direction
+
+    def validate(self) -> None:
+        for n in ("time_s", "impulse_ns", "direction_deg"):
+            v = getattr(self, n)
+            if not math.isfinite(v) or (n != "direction_deg" and v < 0):
+                raise ConfigError(f"push.{n} must be a finite non-negative number, got {v!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvConfig:
+    """A push trial as a Brax environment."""
+
+    trial_s: float = 2.0               # paper Sec. IV.B
+    walk: str = "stop"                 # stop | inplace | forward
+    walk_vx: float = 0.12              # forward walking speed, m/s (paper Fig. 5)
+    fall_tilt_deg: float = 45.0        # fallen past this torso tilt
+    fall_height: float = 0.5           # ... or below this share of the standing torso height
+    fall_penalty: float = 10.0         # fitness lost by a fall (in units of mean R)
+
+    def validate(self) -> None:
+        _positive(self, "trial_s", "fall_tilt_deg", "fall_height")
+        if self.walk not in ("stop", "inplace", "forward"):
+            raise ConfigError(f"env.walk must be stop, inplace or forward, got {self.walk!r}")
+
+
+@dataclasses.dataclass(frozen=True)
 class Config:
     """The whole configuration of a run."""
 
     sim: SimConfig = SimConfig()
     sensors: SensorConfig = SensorConfig()
     walk: WalkConfig = WalkConfig()
+    table: TableSpec = TABLE_PRESETS["small"]
+    recovery: RecoveryConfig = RecoveryConfig()
+    push: PushConfig = PushConfig()
+    env: EnvConfig = EnvConfig()
 
     def validate(self) -> "Config":
         for f in dataclasses.fields(self):

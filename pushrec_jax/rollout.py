@@ -46,9 +46,58 @@ def _record(spec, data, out: walk.WalkOutput, obs: sensors.Observation) -> Trace
                  out.clamped, finite, obs.theta_imu, obs.theta_foot, out.support)
 
 
+class _SensorData(NamedTuple):
+    sensordata: jnp.ndarray
+
+
 def _noisy(cfg: Config) -> bool:
     s = cfg.sensors
     return bool(s.gyro_noise or s.accel_noise or s.encoder_noise)
+
+
+class Loop(NamedTuple):
+    """The closed loop's carried state apart from the physics."""
+
+    walk: walk.WalkState
+    sensors: sensors.SensorState
+    obs: sensors.Observation      # the latest sensor observation (drives the next tick)
+    reading: sensors.Readings     # the latest raw readings (encoders for the hip strategy)
+
+
+def start_loop(robot: Robot, cfg: Config, params, data) -> Loop:
+    """Walk in STOP and the IMU filter started on the readings of `data`."""
+    reading = sensors.read(robot.spec, data.sensordata)
+    sstate = sensors.init(cfg.sensors, reading)
+    wstate = walk.initial_state(params)
+    _, obs = sensors.update(cfg.sensors, params.leg, sstate, reading, wstate.support, 0.0)
+    return Loop(wstate, sstate, obs, reading)
+
+
+def make_tick(robot: Robot, cfg: Config):
+    """One control tick on MJX: walk (from the latest observation) -> substeps -> sensors.
+
+    tick(params, data, loop, command, inputs, key, push_step, impulse_ns, step0)
+      -> (data, loop, WalkOutput)
+    The impulse lands in the physics step whose global index `step0 + i` equals `push_step`.
+    """
+    spec, model, sim = robot.spec, robot.mjx_model, cfg.sim
+    dt_control = 1.0 / sim.control_hz
+    noisy = _noisy(cfg)
+
+    def tick(params, data, loop: Loop, command, inputs, key, push_step, impulse_ns, step0):
+        wstate, out = walk.walk_step(params, loop.walk, command, inputs, loop.obs, dt_control)
+
+        def one(d, i):
+            imp = jnp.where(step0 + i == push_step, impulse_ns, 0.0)
+            return physics.mjx_step(model, spec, d, out.q_target, out.kp_scale, imp), None
+
+        data = jax.lax.scan(one, data, jnp.arange(sim.substeps))[0]
+        reading = sensors.read(spec, data.sensordata)
+        sstate, obs = sensors.update(cfg.sensors, params.leg, loop.sensors, reading,
+                                     wstate.support, dt_control, key if noisy else None)
+        return data, Loop(wstate, sstate, obs, reading), out
+
+    return tick
 
 
 def make_mjx_rollout(robot: Robot, cfg: Config):
@@ -57,33 +106,22 @@ def make_mjx_rollout(robot: Robot, cfg: Config):
     Starts the walk and the IMU filter from the standing robot in `data`. commands / inputs:
     `WalkCommand` / `WalkInputs` with a leading ticks axis (their length sets the horizon).
     """
-    spec, model, sim = robot.spec, robot.mjx_model, cfg.sim
-    dt_control = 1.0 / sim.control_hz
-    noisy = _noisy(cfg)
+    tick = make_tick(robot, cfg)
+    no_push = jnp.zeros(2)
 
-    def substeps(data, q_target, kp_scale):
-        def one(d, _):
-            return physics.mjx_step(model, spec, d, q_target, kp_scale), None
-        return jax.lax.scan(one, data, None, length=sim.substeps)[0]
-
-    def tick(carry, xs):
-        params, data, wstate, sstate = carry
+    def body(carry, xs):
+        params, data, loop = carry
         command, inputs, key = xs
-        reading = sensors.read(spec, data.sensordata)
-        sstate, obs = sensors.update(cfg.sensors, params.leg, sstate, reading, wstate.support,
-                                     dt_control, key if noisy else None)
-        wstate, out = walk.walk_step(params, wstate, command, inputs, obs, dt_control)
-        data = substeps(data, out.q_target, out.kp_scale)
-        return (params, data, wstate, sstate), _record(spec, data, out, obs)
+        data, loop, out = tick(params, data, loop, command, inputs, key, -1, no_push, 0)
+        return (params, data, loop), _record(robot.spec, data, out, loop.obs)
 
     @jax.jit
     def rollout(params, data, commands, inputs, key):
-        wstate = walk.initial_state(params)
-        sstate = sensors.init(cfg.sensors, sensors.read(spec, data.sensordata))
+        loop = start_loop(robot, cfg, params, data)
         keys = jax.random.split(key, commands.walk.shape[0])
-        (_, data, wstate, _), trace = jax.lax.scan(
-            tick, (params, data, wstate, sstate), (commands, inputs, keys))
-        return data, wstate, trace
+        (_, data, loop), trace = jax.lax.scan(body, (params, data, loop),
+                                              (commands, inputs, keys))
+        return data, loop.walk, trace
 
     return rollout
 
@@ -98,18 +136,20 @@ def mujoco_rollout(robot: Robot, cfg: Config, params, commands, inputs, key=None
     key = jax.random.PRNGKey(0) if key is None else key
 
     @jax.jit
-    def controller(params, wstate, sstate, sensordata, command, inputs, key):
+    def walk_tick(params, wstate, obs, command, inputs):
+        return walk.walk_step(params, wstate, command, inputs, obs, dt_control)
+
+    @jax.jit
+    def sense(params, sstate, sensordata, support, key):
         reading = sensors.read(spec, sensordata)
-        sstate, obs = sensors.update(cfg.sensors, params.leg, sstate, reading, wstate.support,
-                                     dt_control, key if noisy else None)
-        wstate, out = walk.walk_step(params, wstate, command, inputs, obs, dt_control)
-        return wstate, sstate, out, obs
+        return sensors.update(cfg.sensors, params.leg, sstate, reading, support, dt_control,
+                              key if noisy else None)
 
     d = mujoco.MjData(m)
     d.qpos[:] = spec.qpos_stand
     mujoco.mj_forward(m, d)
-    wstate = walk.initial_state(params)
-    sstate = sensors.init(cfg.sensors, sensors.read(spec, d.sensordata))
+    loop = jax.jit(lambda p, sd: start_loop(robot, cfg, p, _SensorData(sd)))(params, d.sensordata)
+    wstate, sstate, obs = loop.walk, loop.sensors, loop.obs
     rows = []
     n = commands.velocity.shape[0]
     keys = jax.random.split(key, n)
@@ -117,11 +157,11 @@ def mujoco_rollout(robot: Robot, cfg: Config, params, commands, inputs, key=None
     for i in range(n):
         cmd = jax.tree.map(lambda x: x[i], commands)
         inp = jax.tree.map(lambda x: x[i], inputs)
-        wstate, sstate, out, obs = controller(params, wstate, sstate, d.sensordata.copy(), cmd,
-                                              inp, keys[i])
+        wstate, out = walk_tick(params, wstate, obs, cmd, inp)
         q_t, kp = np.asarray(out.q_target, np.float64), np.asarray(out.kp_scale, np.float64)
         for _ in range(sim.substeps):
             physics.mj_step(m, spec, d, q_t, kp)
+        sstate, obs = sense(params, sstate, d.sensordata.copy(), wstate.support, keys[i])
         rows.append(Trace(d.xpos[torso].copy(), d.xmat[torso].reshape(3, 3).copy(),
                           d.subtree_com[torso].copy(), d.site_xpos[spec.sole_site_ids].copy(),
                           np.asarray(out.ws), np.asarray(out.zmp), np.asarray(out.body),

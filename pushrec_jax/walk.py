@@ -59,6 +59,7 @@ class WalkParams(NamedTuple):
     v_lo: jnp.ndarray           # (3,) command limits vx, vy, vyaw
     v_hi: jnp.ndarray
     aux_limit: jnp.ndarray
+    capture_reach: jnp.ndarray  # (3,) capture step: max |dx|, min and max width from support
     aux_omega: jnp.ndarray      # rad/s
     torso_offset: jnp.ndarray   # (2,) torso origin from the body point, standing (torso frame)
     q_upper: jnp.ndarray        # (8,) arm and head targets (standing pose)
@@ -96,6 +97,8 @@ def walk_params(cfg: WalkConfig, spec: RobotSpec) -> WalkParams:
         v_lo=f32([cfg.vx_limits[0], cfg.vy_limits[0], cfg.vyaw_limits[0]]),
         v_hi=f32([cfg.vx_limits[1], cfg.vy_limits[1], cfg.vyaw_limits[1]]),
         aux_limit=f32(cfg.aux_limit_m),
+        capture_reach=f32([cfg.capture_max_step_m, cfg.capture_min_width_m,
+                           cfg.capture_max_width_m]),
         aux_omega=f32(2 * np.pi * cfg.aux_return_hz),
         torso_offset=f32(-soles[:, :2].mean(axis=0) - np.array([cfg.foot_x_m, 0.0])),
         q_upper=f32(spec.q_stand[12:]),
@@ -124,18 +127,21 @@ class WalkInputs(NamedTuple):
 
     p_aux: jnp.ndarray           # (2,) auxiliary ZMP, body frame (sagittal, lateral), m
     step_override: jnp.ndarray   # bool: the next step goes to the override target
-    step_target: jnp.ndarray     # (2,) override landing offset from the nominal spot, body frame
+    step_target: jnp.ndarray     # (2,) override landing point from the body point, body frame
+                                 # (the capture point x_capture; the feet keep their spacing)
     swing_leg: jnp.ndarray       # int: -1 walk's choice, 0 left, 1 right
     swing_kp_scale: jnp.ndarray  # servo gain scale of the swing leg during an override step
-    hip_offset: jnp.ndarray      # (2,) added to both hips (pitch, roll), rad
+    hip_offset: jnp.ndarray      # (2,) added to both hip joints (pitch, roll), rad
     torso_rpy: jnp.ndarray       # (3,) torso orientation correction, rad
     foot_rpy: jnp.ndarray        # (2, 3) foot orientation corrections (walk frame), rad
+    swing_level: jnp.ndarray     # (2,) share of θ_IMU (roll, pitch) to level the swing foot by
+    arm_offset: jnp.ndarray      # (2,) added to both shoulders: pitch, roll (outward +), rad
 
     @staticmethod
     def zero() -> "WalkInputs":
         z = lambda *s: jnp.zeros(s, jnp.float32)  # noqa: E731
         return WalkInputs(z(2), jnp.asarray(False), z(2), jnp.asarray(-1, jnp.int32),
-                          jnp.asarray(1.0, jnp.float32), z(2), z(3), z(2, 3))
+                          jnp.asarray(1.0, jnp.float32), z(2), z(3), z(2, 3), z(2), z(2))
 
 
 class WalkState(NamedTuple):
@@ -186,8 +192,8 @@ def _mid(a, b):
     return jnp.concatenate([(a[:2] + b[:2]) / 2, (a[2:] + b[2:]) / 2])
 
 
-def _plan_step(p: WalkParams, feet, body, support, velocity, inputs, use_override):
-    """Swing landing pose, body end pose and the step's ZMP, from the support foot's pose."""
+def _landing(p: WalkParams, feet, body, support, velocity, inputs, use_override):
+    """Swing landing pose, the body point's end pose and the support ZMP point of a step."""
     u_sup = feet[support]
     swing_left = support == RIGHT
     side = jnp.where(swing_left, 1.0, -1.0)
@@ -198,15 +204,27 @@ def _plan_step(p: WalkParams, feet, body, support, velocity, inputs, use_overrid
     lateral = jnp.where(lead[0], 2 * velocity[1] * dt, 0.0)
     yaw = jnp.where(lead[1], 2 * velocity[2] * dt, 0.0)
     rel = jnp.stack([velocity[0] * dt, side * 2 * p.foot_y + lateral, yaw])
-    offset = jnp.where(use_override, inputs.step_target, 0.0)
     swing_end = pose_global(rel, u_sup)
-    swing_end = swing_end.at[:2].add(_rot2(body[2]) @ offset)
+    # A capture step lands at the body point + x_capture, beside it by the stance half-width,
+    # kept within reach of the support foot and never across it.
+    capture = body[:2] + _rot2(body[2]) @ (inputs.step_target + jnp.stack([0.0, side * p.foot_y]))
+    rel_c = _rot2(u_sup[2]).T @ (capture - u_sup[:2])
+    rel_c = jnp.stack([jnp.clip(rel_c[0], -p.capture_reach[0], p.capture_reach[0]),
+                       side * jnp.clip(side * rel_c[1], p.capture_reach[1], p.capture_reach[2])])
+    swing_end = jnp.where(use_override, jnp.concatenate([u_sup[:2] + _rot2(u_sup[2]) @ rel_c,
+                                                        u_sup[2:]]), swing_end)
     new_feet = jnp.where(swing_left, jnp.stack([swing_end, u_sup]), jnp.stack([u_sup, swing_end]))
     torso_end = _mid(new_feet[LEFT], new_feet[RIGHT])
     zmp_point = u_sup[:2] + _rot2(u_sup[2]) @ (p.support * jnp.stack([1.0, -side]))
+    return swing_end, torso_end, zmp_point
+
+
+def _plan_step(p: WalkParams, feet, body, support, velocity, inputs, use_override):
+    """A new step from its start: landing, body end pose, the step's ZMP and LIPM solution."""
+    swing_end, torso_end, zmp_point = _landing(p, feet, body, support, velocity, inputs,
+                                               use_override)
     step = lipm.step_from_phases(body[:2], zmp_point, torso_end[:2], p.t_step, p.ph1, p.ph2)
-    coeffs = lipm.solve_torso(step, p.tau)
-    return swing_end, torso_end, step, coeffs
+    return swing_end, torso_end, step, lipm.solve_torso(step, p.tau)
 
 
 def initial_state(p: WalkParams) -> WalkState:
@@ -280,7 +298,27 @@ def walk_step(p: WalkParams, state: WalkState, command: WalkCommand, inputs: Wal
         velocity=velocity,
         aux_disp=state.aux_disp, aux_vel=state.aux_vel,
     )
+    # A capture step arriving before the swing foot has landed retargets it at once (the
+    # support foot, the pivot, stays down); the torso re-plans from where it is now.
     s = new_state
+    ph_now = s.t / p.t_step
+    retarget = (override & s.active & ~start & ~s.overridden & (ph_now < p.ph2)
+                & ((inputs.swing_leg < 0) | (inputs.swing_leg == 1 - s.support)))
+    x_now, _, _ = lipm.torso_at(s.t, s.zmp, s.coeffs, p.tau)
+    yaw_now = s.torso_start[2] + (s.torso_end[2] - s.torso_start[2]) * ph_now
+    swing_r, torso_end_r, _ = _landing(p, s.feet, jnp.concatenate([x_now, yaw_now[None]]),
+                                       s.support, jnp.zeros(3), inputs, True)
+    zmp_r = s.zmp._replace(x1=torso_end_r[:2])
+    coeffs_r = lipm.solve_torso(zmp_r, p.tau, t_start=s.t, x_start=x_now)
+    re = lambda new, old: jnp.where(retarget, new, old)  # noqa: E731
+    s = s._replace(
+        overridden=s.overridden | retarget,
+        swing_kp=re(inputs.swing_kp_scale, s.swing_kp),
+        closing=s.closing & ~retarget,
+        swing_end=re(swing_r, s.swing_end),
+        torso_end=re(torso_end_r, s.torso_end),
+        zmp=lipm.StepZmp(*[re(a, b) for a, b in zip(zmp_r, s.zmp)]),
+        coeffs=lipm.TorsoCoeffs(*[re(a, b) for a, b in zip(coeffs_r, s.coeffs)]))
     t_in = jnp.where(s.active, s.t, 0.0)
     ph = t_in / p.t_step
 
@@ -361,7 +399,8 @@ def _joint_targets(p: WalkParams, body, feet, feet_z, inputs: WalkInputs, obs: O
     # The swing foot can be placed for the torso's measured tilt (foot levelling, paper
     # Sec. II.C), so it lands squarely and where planned; the support leg keeps the plan.
     level = ws == SS
-    measured = torso_rpy.at[:2].add(p.swing_level * (obs.theta_imu - torso_rpy[:2]))
+    share = jnp.maximum(p.swing_level, inputs.swing_level)
+    measured = torso_rpy.at[:2].add(share * (obs.theta_imu - torso_rpy[:2]))
     rpy_legs = jnp.stack([torso_rpy, torso_rpy]).at[1 - support].set(
         jnp.where(level, measured, torso_rpy))
     r_torso = kin.rot_z(body[2]) @ kin.rpy_to_matrix(rpy_legs)      # (2, 3, 3), per leg
@@ -388,5 +427,8 @@ def _joint_targets(p: WalkParams, body, feet, feet_z, inputs: WalkInputs, obs: O
     fb = p.gyro_gains * rates
     on = jnp.where(ws == STOP, jnp.ones(2), jnp.zeros(2).at[support].set(1.0))
     legs = legs.at[:, jnp.array([4, 5, 2, 1])].add(on[:, None] * fb[None, :])
-    return jnp.concatenate([legs.reshape(12), p.q_upper])
+    # Arms (optional part of the hip strategy): shoulder pitch together, roll outward.
+    arms = p.q_upper.at[jnp.array([0, 3])].add(inputs.arm_offset[0])
+    arms = arms.at[jnp.array([1, 4])].add(jnp.stack([inputs.arm_offset[1], -inputs.arm_offset[1]]))
+    return jnp.concatenate([legs.reshape(12), arms])
 

@@ -1,18 +1,12 @@
 """Shared fixtures: one robot, one compiled MJX rollout per session, JAX's persistent cache."""
 
-import os
-from pathlib import Path
-
 import jax
 import pytest
 
-_CACHE = Path(os.environ.get("JAX_COMPILATION_CACHE_DIR",
-                             Path(__file__).resolve().parent.parent / ".cache" / "jax"))
-jax.config.update("jax_compilation_cache_dir", str(_CACHE))
-jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
-jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+from pushrec_jax import robot as robot_lib
+from pushrec_jax.jaxsetup import enable_compilation_cache
 
-from pushrec_jax import robot as robot_lib  # noqa: E402
+enable_compilation_cache()
 
 
 @pytest.fixture(scope="session")

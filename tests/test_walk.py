@@ -137,14 +137,15 @@ def test_p_aux_moves_the_torso_against_it(step_fn, params):
 
 
 def test_step_override_from_stop_with_forced_leg(step_fn, params):
-    target = jnp.asarray([0.05, -0.01])
+    target = jnp.asarray([0.05, 0.02])
     inputs = walk.WalkInputs.zero()._replace(step_override=jnp.asarray(True), step_target=target,
                                              swing_leg=jnp.asarray(walk.LEFT),
                                              swing_kp_scale=jnp.asarray(0.5))
     state = walk.initial_state(params)
     state, out = step_fn(params, state, walk.WalkCommand.make(walk=False), inputs, None, DT)
     assert bool(state.active) and int(out.support) == walk.RIGHT  # left swings, at once
-    np.testing.assert_allclose(out.swing_end[:2], [0.05, params.foot_y - 0.01], atol=1e-6)
+    # Lands at the body point + x_capture, one stance half-width to the swing side.
+    np.testing.assert_allclose(out.swing_end[:2], [0.05, params.foot_y + 0.02], atol=1e-6)
     # The swing leg's gain drops in single support of the override step only.
     zero = walk.WalkInputs.zero()
     scales = []

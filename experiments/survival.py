@@ -1,0 +1,72 @@
+"""Largest push survived, per direction, with and without the recovery controller.
+
+    python experiments/survival.py --walk stop --json
+    python experiments/survival.py --walk inplace --directions 0,90 --json
+
+For each table (none = the bare walk, default = the hand-tuned table) and direction, every
+impulse on the grid is tried once in MJX (one vmapped batch); the report gives the largest
+impulse below the first fall (N*s). The full stability region is experiments/stability_region.py's
+job once the trainer lands.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+
+import numpy as np
+
+from pushrec_jax import config as config_lib
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--walk", choices=("stop", "inplace", "forward"), default="stop")
+    p.add_argument("--directions", default="0,90,180,270", help="degrees, comma separated")
+    p.add_argument("--max-ns", type=float, default=3.0)
+    p.add_argument("--step-ns", type=float, default=0.2)
+    p.add_argument("--json", action="store_true")
+    args = p.parse_args(argv)
+    try:
+        dirs = [float(d) for d in args.directions.split(",")]
+    except ValueError:
+        p.exit(2, f"survival: --directions must be numbers, got {args.directions}\n")
+    if not (0 < args.step_ns <= args.max_ns):
+        p.exit(2, "survival: need 0 < --step-ns <= --max-ns\n")
+    cfg = config_lib.Config()
+    cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, walk=args.walk)).validate()
+
+    import jax
+    import jax.numpy as jnp
+
+    from pushrec_jax import env as env_lib
+    from pushrec_jax.jaxsetup import enable_compilation_cache
+
+    enable_compilation_cache()
+    from pushrec_jax import policy, trial
+
+    env = env_lib.PushRecoveryEnv(cfg)
+    mags = np.arange(args.step_ns, args.max_ns + 1e-9, args.step_ns)
+    impulses = jnp.asarray(np.stack([env_lib.push_impulse(m, d) for d in dirs for m in mags]),
+                           jnp.float32)
+    run = jax.jit(jax.vmap(lambda t, j: trial.run(env, t, j, env.push_step())[0],
+                           in_axes=(None, 0)))
+    report = {"walk": args.walk, "directions_deg": dirs, "max_survived_ns": {}}
+    for name, table in (("none", policy.zeros(cfg.table)),
+                        ("default", policy.default_table(cfg.table))):
+        fell = np.asarray(run(table, impulses).fell).reshape(len(dirs), len(mags))
+        best = [float(mags[:np.argmax(f)].max()) if f.any() and np.argmax(f) > 0
+                else (0.0 if f.any() else float(mags[-1])) for f in fell]
+        report["max_survived_ns"][name] = [round(b, 3) for b in best]
+    if args.json:
+        print(json.dumps(report))
+    else:
+        for name, best in report["max_survived_ns"].items():
+            print(name, dict(zip(dirs, best)))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

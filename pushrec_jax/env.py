@@ -1,0 +1,201 @@
+"""`PushRecoveryEnv`: one push trial as a Brax environment over MJX.
+
+- obs: S (eq. 8) = θ_IMU (2), θ_gyro (2), θ_foot (2), WS one-hot (4), PS_hip (2), PS_step (1).
+- action: A (eq. 9) normalised to [-1, 1]^6: (p_aux, θ_target, x_capture) × (x, y), scaled by
+  the recovery limits.
+- one control tick = `SimConfig.substeps` physics steps; reward = -R with
+  R = |θ_gyro|² + (g / z0) |θ_IMU|² (eq. 10), from the robot's own sensors.
+- done = fall: torso tilt or height past the thresholds, or any non-finite number, in which
+  case the physics state is held at its last finite value (NaN never propagates).
+- reset: the standing pose (Sec. IV.B) or, with `env.walk`, a state of the walk at a chosen
+  phase of its step (precomputed once); the push (J, N*s) lands at `push.time_s`.
+
+The carried state lives in `State.pipeline_state` as an `EnvCarry`, so Brax's auto-reset
+restores all of it, not only the physics.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from pushrec_jax import robot as robot_lib
+
+robot_lib.mjx()  # brax imports MJX, which prints to stdout: import it quietly first
+from brax.envs.base import Env, State  # noqa: E402
+
+from pushrec_jax import physics, policy, recovery, rollout, walk  # noqa: E402
+from pushrec_jax.config import Config
+
+OBS_SIZE = 13
+ACTION_SIZE = 6
+WARMUP_S = 1.0   # settling or walking before the reset states are taken
+
+
+class EnvCarry(NamedTuple):
+    data: object                  # mjx.Data
+    loop: rollout.Loop
+    recovery: recovery.RecoveryState
+    ws: jnp.ndarray               # walk state WS of the last tick
+    tick: jnp.ndarray             # control ticks since reset
+    push_step: jnp.ndarray        # physics step index of the push (-1: none)
+    impulse: jnp.ndarray          # (2,) N*s
+    fallen: jnp.ndarray           # bool
+    key: jnp.ndarray
+
+
+def observation(carry: EnvCarry) -> jnp.ndarray:
+    """S as a flat vector (eq. 8)."""
+    o = carry.loop.obs
+    return jnp.concatenate([o.theta_imu, o.theta_gyro, o.theta_foot,
+                            jax.nn.one_hot(carry.ws, 4),
+                            recovery.ps_hip(carry.recovery).astype(jnp.float32),
+                            carry.recovery.ps_step[None].astype(jnp.float32)])
+
+
+def scale_action(cfg: Config, a) -> policy.Action:
+    """[-1, 1]^6 -> A in metres and radians."""
+    a = jnp.clip(jnp.nan_to_num(jnp.asarray(a, jnp.float32)), -1.0, 1.0).reshape(3, 2)
+    r = cfg.recovery
+    return policy.Action(a[0] * r.p_aux_max_m, a[1] * r.theta_target_max_rad,
+                         a[2] * r.x_capture_max_m)
+
+
+class PushRecoveryEnv(Env):
+    """A push trial on MJX; see the module docstring."""
+
+    def __init__(self, cfg: Config | None = None, robot: robot_lib.Robot | None = None):
+        self.cfg = (cfg or Config()).validate()
+        self.robot = robot or robot_lib.load(dt_s=self.cfg.sim.dt_s)
+        self.spec = self.robot.spec
+        self.params = walk.walk_params(self.cfg.walk, self.spec)
+        self.dt = 1.0 / self.cfg.sim.control_hz
+        self.substeps = self.cfg.sim.substeps
+        self.n_ticks = int(round(self.cfg.env.trial_s / self.dt))
+        self._tick = rollout.make_tick(self.robot, self.cfg)
+        vx = self.cfg.env.walk_vx if self.cfg.env.walk == "forward" else 0.0
+        self.command = walk.WalkCommand.make(vx, 0.0, 0.0, self.cfg.env.walk != "stop")
+        # z0 of eq. 10: the standing CoM height.
+        self.g_over_z0 = 9.81 / self.spec.com_height_m
+        # Held as NumPy: XLA compiles a trace that closes over these in seconds, but takes
+        # minutes over the same values held as device arrays.
+        with jax.ensure_compile_time_eval():
+            self._starts = jax.tree.map(np.asarray, self._make_starts())
+
+    # --- Brax interface ---------------------------------------------------------------
+    @property
+    def observation_size(self) -> int:
+        return OBS_SIZE
+
+    @property
+    def action_size(self) -> int:
+        return ACTION_SIZE
+
+    @property
+    def backend(self) -> str:
+        return "mjx"
+
+    def reset(self, rng) -> State:
+        """A trial with the configured push: `push.impulse_ns` toward `push.direction_deg`,
+        or with `push.random` a draw of |J| in [0, impulse_ns] in any direction."""
+        push = self.cfg.push
+        rng, k_mag, k_dir = jax.random.split(rng, 3)
+        if push.random:
+            mag = push.impulse_ns * jax.random.uniform(k_mag)
+            a = 2 * jnp.pi * jax.random.uniform(k_dir)
+        else:
+            mag, a = push.impulse_ns, jnp.deg2rad(push.direction_deg)
+        impulse = (mag * jnp.stack([jnp.cos(a), jnp.sin(a)])).astype(jnp.float32)
+        return self.reset_with(rng, impulse, jnp.asarray(self.push_step(), jnp.int32))
+
+    def step(self, state: State, action) -> State:
+        carry, reward = self.tick(state.pipeline_state, scale_action(self.cfg, action))
+        done = carry.fallen.astype(jnp.float32)
+        metrics = dict(state.metrics, fell=done, R=-reward)
+        return state.replace(pipeline_state=carry, obs=observation(carry), reward=reward,
+                             done=done, metrics=metrics)
+
+    # --- what trials use ----------------------------------------------------------------
+    def push_step(self, time_s: float | None = None) -> int:
+        """Physics step index of a push `time_s` (default `push.time_s`) into the trial."""
+        t = self.cfg.push.time_s if time_s is None else time_s
+        return int(round(t / self.cfg.sim.dt_s))
+
+    def start_states(self):
+        """The reset states: standing, or one per control tick over one walk step."""
+        return self._starts
+
+    def reset_with(self, rng, impulse_ns, push_step, phase_index=0) -> State:
+        """A trial from start state `phase_index` with a given push (traced numbers)."""
+        data, start = jax.tree.map(lambda x: x[phase_index], self.start_states())
+        carry = EnvCarry(data, start.loop, recovery.initial_state(), start.walk_ws,
+                         jnp.asarray(0, jnp.int32), jnp.asarray(push_step, jnp.int32),
+                         jnp.asarray(impulse_ns, jnp.float32), jnp.asarray(False), rng)
+        zero = jnp.zeros((), jnp.float32)
+        return State(carry, observation(carry), zero, zero, {"fell": zero, "R": zero}, {})
+
+    def tick(self, carry: EnvCarry, action: policy.Action) -> tuple[EnvCarry, jnp.ndarray]:
+        """One control tick with an action A in physical units; returns (carry, reward)."""
+        loop = carry.loop
+        hip_q = jnp.stack([loop.reading.encoders[jnp.array([2, 8])].mean(),
+                           loop.reading.encoders[jnp.array([1, 7])].mean()])
+        rstate, inputs = recovery.step(self.cfg.recovery, carry.recovery, action, hip_q,
+                                       loop.walk, carry.ws, self.dt)
+        key, sub = jax.random.split(carry.key)
+        data, new_loop, out = self._tick(self.params, carry.data, loop, self.command, inputs,
+                                         sub, carry.push_step, carry.impulse,
+                                         carry.tick * self.substeps)
+        ok = (jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel))
+              & jnp.all(jnp.isfinite(new_loop.obs.theta_imu)))
+        # NaN guard: a non-finite step is dropped (the last finite state is kept) and ends
+        # the trial as a fall.
+        data = jax.tree.map(lambda n, o: jnp.where(ok, n, o), data, carry.data)
+        new_loop = jax.tree.map(lambda n, o: jnp.where(ok, n, o), new_loop, loop)
+        rot = data.xmat[self.spec.torso_body_id]
+        tilt = physics.torso_tilt_rad(rot)
+        height = data.xpos[self.spec.torso_body_id, 2]
+        fell = (carry.fallen | ~ok | (tilt > math.radians(self.cfg.env.fall_tilt_deg))
+                | (height < self.cfg.env.fall_height * self.spec.torso_height_m))
+        o = new_loop.obs
+        r = jnp.sum(o.theta_gyro**2) + self.g_over_z0 * jnp.sum(o.theta_imu**2)
+        reward = jnp.where(ok, -r, 0.0)
+        new = EnvCarry(data, new_loop, rstate, out.ws, carry.tick + 1, carry.push_step,
+                       carry.impulse, fell, key)
+        return new, reward
+
+    # --- the start states -----------------------------------------------------------------
+    def _make_starts(self):
+        """Standing: the keyframe after `WARMUP_S` of settling under the walk's STOP pose (the
+        servos' compliance compensation moves the joints off the keyframe). Walking: one
+        state per tick over one step, after `WARMUP_S` of walking."""
+        data0 = physics.mjx_stand_data(self.robot)
+        loop0 = rollout.start_loop(self.robot, self.cfg, self.params, data0)
+        tick = jax.jit(self._tick)
+        zero = walk.WalkInputs.zero()
+        data, loop = data0, loop0
+        key = jax.random.PRNGKey(0)
+        warm = int(round(WARMUP_S / self.dt))
+        per_step = int(round(float(self.params.t_step) / self.dt))
+        per_step = 1 if self.cfg.env.walk == "stop" else per_step
+        states = []
+        for i in range(warm + per_step):
+            data, loop, out = tick(self.params, data, loop, self.command, zero, key, -1,
+                                   jnp.zeros(2), 0)
+            if i >= warm:
+                states.append((data, _Start(loop, out.ws)))
+        return jax.tree.map(lambda *x: jnp.stack(x), *states)
+
+
+class _Start(NamedTuple):
+    loop: rollout.Loop
+    walk_ws: jnp.ndarray
+
+
+def push_impulse(magnitude_ns, direction_deg):
+    """J (2,) from |J| and the direction (0 from behind toward +x, 90 toward +y)."""
+    a = np.radians(direction_deg)
+    return np.stack([magnitude_ns * np.cos(a), magnitude_ns * np.sin(a)], -1)

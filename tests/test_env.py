@@ -1,0 +1,113 @@
+"""PushRecoveryEnv on MJX: Brax wrappers, the NaN guard, zero table = bare walk, signatures."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from brax.envs.wrappers import training
+
+from pushrec_jax import config as config_lib
+from pushrec_jax import env as env_lib
+from pushrec_jax import policy, trial, walk
+
+
+@pytest.fixture(scope="module")
+def env(robot):
+    return env_lib.PushRecoveryEnv(config_lib.Config(), robot)
+
+
+@pytest.fixture(scope="module")
+def run_trials(env):
+    """Trials vmapped over (table, impulse): one compile for every trial test here."""
+    push_step = env.push_step()
+    one = lambda p, j: trial.run(env, p, j, push_step)  # noqa: E731
+    return jax.jit(jax.vmap(one, in_axes=(None, 0)))
+
+
+def test_brax_wrappers_batch_of_64_and_no_nan_for_huge_pushes(robot):
+    """10x the largest impulse the bare walk survives (about 1.6 N s), drawn at random."""
+    cfg = config_lib.apply_overrides(config_lib.Config(),
+                                     ["push.random=true", "push.impulse_ns=16", "push.time_s=0.1"])
+    env = training.wrap(env_lib.PushRecoveryEnv(cfg, robot), episode_length=40)
+    state = jax.jit(env.reset)(jax.random.split(jax.random.PRNGKey(0), 64))
+    assert state.obs.shape == (64, env_lib.OBS_SIZE)
+    step = jax.jit(env.step)
+    actions = jax.random.uniform(jax.random.PRNGKey(1), (64, env_lib.ACTION_SIZE), minval=-1)
+    dones = []
+    for _ in range(30):
+        state = step(state, actions)
+        for leaf in (state.obs, state.reward, state.pipeline_state.data.qpos):
+            assert bool(jnp.all(jnp.isfinite(leaf)))
+        dones.append(np.asarray(state.done))
+    assert np.any(np.array(dones))  # the big pushes fell, and were reset by the wrapper
+    assert 0 < np.mean(np.array(dones).any(axis=0)) < 1
+
+
+def test_zero_table_reproduces_the_bare_walk(env, run_trials):
+    impulses = jnp.asarray([[0.5, 0.0], [0.0, -0.8]], jnp.float32)
+    _, tr = run_trials(policy.zeros(env.cfg.table), impulses)
+    tick = env._tick
+    zero_inputs = walk.WalkInputs.zero()
+
+    def bare(impulse):
+        data, start = jax.tree.map(lambda x: x[0], env.start_states())
+
+        def body(c, i):
+            data, loop = c
+            data, loop, _ = tick(env.params, data, loop, env.command, zero_inputs,
+                                 jax.random.PRNGKey(0), env.push_step(), impulse,
+                                 i * env.substeps)
+            return (data, loop), data.xpos[env.spec.torso_body_id]
+        return jax.lax.scan(body, (data, start.loop), jnp.arange(env.n_ticks))[1]
+
+    torso = jax.jit(jax.vmap(bare))(impulses)
+    np.testing.assert_allclose(np.asarray(tr.torso_pos), np.asarray(torso), atol=1e-6, rtol=0)
+    assert not np.any(np.asarray(tr.p_aux)) and not np.any(np.asarray(tr.ps_step))
+
+
+FRONT_AND_SIDE = jnp.asarray([[1.2, 0.0], [0.0, 1.4]], jnp.float32)
+
+
+def test_default_table_signatures_ankle_and_step(env, run_trials):
+    res, tr = jax.tree.map(np.asarray, run_trials(policy.default_table(env.cfg.table),
+                                                  FRONT_AND_SIDE))
+    push_tick = env.push_step() // env.substeps
+    # ankle: a push from behind puts p_aux ahead of the reference ZMP.
+    assert tr.p_aux[0, push_tick:push_tick + 10, 0].max() > 0.005
+    assert tr.p_aux[0, push_tick:push_tick + 10, 0].min() >= 0.0
+    for k in range(2):
+        assert not res.fell[k]
+        ps = tr.ps_step[k]
+        start = int(np.argmax(ps))
+        assert ps.any() and start >= push_tick
+        end = start + int(np.argmax(~ps[start:]))
+        swing = 1 - int(tr.support[k, min(start + 2, end - 1)])
+        pivot = 1 - swing
+        # The walk frame sits where the soles were at the start.
+        offset = tr.soles[k, 0, :, :2] - tr.feet[k, 0, :, :2]
+        planned = tr.swing_end[k, start + 1, :2] + offset[swing]
+        landed = tr.soles[k, end + 1, swing, :2]
+        assert np.linalg.norm(landed - planned) < 0.02, (k, landed, planned)
+        # The pivot foot stayed put while the other one stepped.
+        pivot_move = np.abs(tr.soles[k, start:end, pivot, :2] - tr.soles[k, start, pivot, :2])
+        assert pivot_move.max() < 0.005
+        assert np.linalg.norm(landed - tr.soles[k, start, swing, :2]) > 0.01
+
+
+def test_hip_strategy_opposes_the_fall_then_returns(env, run_trials):
+    """A table with only the hip strategy, lateral: θ_target toward the fall, PS_hip 1 -> 0."""
+    spec = env.cfg.table
+    z = policy.zeros(spec)
+    hip, lat, gyro = 1, 1, 1
+    table = z._replace(deadband=z.deadband.at[..., hip, lat, gyro].set(0.5),
+                       punch=z.punch.at[..., hip, lat, gyro].set(0.2),
+                       saturation=z.saturation.at[..., hip, lat, gyro].set(0.3))
+    res, tr = jax.tree.map(np.asarray, run_trials(table, FRONT_AND_SIDE))
+    side = 1  # pushed toward +y
+    fired = np.flatnonzero(tr.theta_target[side, :, 1] != 0)
+    assert fired.size and tr.theta_target[side, fired[0], 1] > 0     # torso bends toward +y
+    ps = tr.ps_hip[side, :, 1]
+    rise = int(np.argmax(ps))
+    assert ps[rise] == 1 and not ps[rise:].all()                      # 1 ... then 0
+    fall_back = rise + int(np.argmax(ps[rise:] == 0))
+    assert np.all(ps[rise:fall_back] == 1)
