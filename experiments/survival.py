@@ -21,18 +21,55 @@ import numpy as np
 from pushrec_jax import config as config_lib
 
 
+def _only(controller):
+    """The default table with every controller but `controller` zeroed."""
+    def make(policy, spec):
+        d = policy.default_table(spec)
+        keep = np.zeros(policy.N_CTRL, bool)
+        keep[policy.CONTROLLERS.index(controller)] = True
+        mask = keep[:, None, None]
+        return policy.TableParams(*(a * mask for a in d))
+    return make
+
+
+def _hip(policy, spec):
+    """A bang-bang hip alone: 0.3 rad past 0.6 rad/s of tilt rate (+0.1 rad per rad/s, 0.4 max)."""
+    z = np.zeros(policy.shape(spec), np.float32)
+    hip, gyro = policy.CONTROLLERS.index("hip"), policy.INPUTS.index("theta_gyro")
+    db, gain, punch, sat = (z.copy() for _ in range(4))
+    db[..., hip, :, gyro], gain[..., hip, :, gyro] = 0.6, 0.1
+    punch[..., hip, :, gyro], sat[..., hip, :, gyro] = 0.3, 0.4
+    return policy.TableParams(db, gain, punch, sat)
+
+
+TABLES = {
+    "none": lambda policy, spec: policy.zeros(spec),
+    "default": lambda policy, spec: policy.default_table(spec),
+    "ankle": _only("ankle"),
+    "step": _only("step"),
+    "hip": _hip,
+}
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--walk", choices=("stop", "inplace", "forward"), default="stop")
     p.add_argument("--directions", default="0,90,180,270", help="degrees, comma separated")
     p.add_argument("--max-ns", type=float, default=3.0)
     p.add_argument("--step-ns", type=float, default=0.2)
+    p.add_argument("--tables", default="none,default",
+                   help="comma separated: none, default, ankle, step, hip (the default table's "
+                        "ankle or step part alone, or a bang-bang hip alone)")
     p.add_argument("--json", action="store_true")
     args = p.parse_args(argv)
     try:
         dirs = [float(d) for d in args.directions.split(",")]
     except ValueError:
         p.exit(2, f"survival: --directions must be numbers, got {args.directions}\n")
+    tables = args.tables.split(",")
+    unknown = sorted(set(tables) - set(TABLES))
+    if unknown:
+        p.exit(2, f"survival: unknown table {unknown[0]!r} (choose from {', '.join(TABLES)})\n")
     if not (0 < args.step_ns <= args.max_ns):
         p.exit(2, "survival: need 0 < --step-ns <= --max-ns\n")
     cfg = config_lib.Config()
@@ -54,8 +91,8 @@ def main(argv=None) -> int:
     run = jax.jit(jax.vmap(lambda t, j: trial.run(env, t, j, env.push_step())[0],
                            in_axes=(None, 0)))
     report = {"walk": args.walk, "directions_deg": dirs, "max_survived_ns": {}}
-    for name, table in (("none", policy.zeros(cfg.table)),
-                        ("default", policy.default_table(cfg.table))):
+    for name in tables:
+        table = TABLES[name](policy, cfg.table)
         fell = np.asarray(run(table, impulses).fell).reshape(len(dirs), len(mags))
         best = [float(mags[:np.argmax(f)].max()) if f.any() and np.argmax(f) > 0
                 else (0.0 if f.any() else float(mags[-1])) for f in fell]

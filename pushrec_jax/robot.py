@@ -115,6 +115,7 @@ class RobotSpec:
     push_site_id: int
     sole_site_ids: np.ndarray  # (2,)
     foot_geom_ids: np.ndarray  # (2,)
+    foot_body_ids: np.ndarray  # (2,) bodies of the foot geoms
     leg: LegGeometry
     foot_size_m: np.ndarray    # (2,) length, width of the foot geom
     foot_center_m: np.ndarray  # (2,) foot geom centre relative to the sole site, x, y
@@ -273,6 +274,7 @@ def build_spec(model: mujoco.MjModel, desc: RobotDescription = DARWIN_HP) -> Rob
         push_site_id=model.site(desc.push_site).id,
         sole_site_ids=soles,
         foot_geom_ids=feet,
+        foot_body_ids=model.geom_bodyid[feet].copy(),
         leg=_leg_geometry(model, desc),
         foot_size_m=2 * foot_box[:2],
         foot_center_m=foot_center,

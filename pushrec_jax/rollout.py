@@ -36,6 +36,7 @@ class Trace(NamedTuple):
     theta_imu: jnp.ndarray   # (T, 2) IMU roll, pitch estimate
     theta_foot: jnp.ndarray  # (T, 2) support-foot roll, pitch estimate
     support: jnp.ndarray     # (T,) support leg
+    foot_rot: jnp.ndarray    # (T, 2, 3, 3) true foot orientations (MuJoCo), left, right
 
 
 def _record(spec, data, out: walk.WalkOutput, obs: sensors.Observation) -> Trace:
@@ -43,7 +44,8 @@ def _record(spec, data, out: walk.WalkOutput, obs: sensors.Observation) -> Trace
     finite = jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel))
     return Trace(data.xpos[torso], data.xmat[torso], data.subtree_com[torso],
                  data.site_xpos[spec.sole_site_ids], out.ws, out.zmp, out.body, out.feet,
-                 out.clamped, finite, obs.theta_imu, obs.theta_foot, out.support)
+                 out.clamped, finite, obs.theta_imu, obs.theta_foot, out.support,
+                 data.xmat[spec.foot_body_ids])
 
 
 class _SensorData(NamedTuple):
@@ -168,7 +170,8 @@ def mujoco_rollout(robot: Robot, cfg: Config, params, commands, inputs, key=None
                           np.asarray(out.feet), np.asarray(out.clamped),
                           np.isfinite(d.qpos).all() and np.isfinite(d.qvel).all(),
                           np.asarray(obs.theta_imu), np.asarray(obs.theta_foot),
-                          np.asarray(out.support)))
+                          np.asarray(wstate.support),
+                          d.xmat[spec.foot_body_ids].reshape(2, 3, 3).copy()))
     return Trace(*[np.stack(x) for x in zip(*rows)])
 
 

@@ -45,6 +45,7 @@ class Observation(NamedTuple):
     theta_imu: jnp.ndarray   # (2,) roll, pitch
     theta_gyro: jnp.ndarray  # (2,) roll rate, pitch rate
     theta_foot: jnp.ndarray  # (2,) support-foot roll, pitch in the world
+    encoders: jnp.ndarray | None = None   # (20,) joint angles, rad (for the walk's placement)
 
 
 def read(spec: RobotSpec, sensordata) -> Readings:
@@ -109,4 +110,4 @@ def update(cfg: SensorConfig, spec_leg: LegGeometry, state: SensorState, r: Read
     tilt_l = foot_tilt(legs[0], rpy, spec_leg, 0)
     tilt_r = foot_tilt(legs[1], rpy, spec_leg, 1)
     theta_foot = jnp.where(support == 0, tilt_l, tilt_r)
-    return SensorState(rpy, pipe), Observation(rpy, w[:2], theta_foot)
+    return SensorState(rpy, pipe), Observation(rpy, w[:2], theta_foot, r.encoders)

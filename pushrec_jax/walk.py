@@ -255,7 +255,7 @@ def walk_step(p: WalkParams, state: WalkState, command: WalkCommand, inputs: Wal
     open loop.
     """
     if obs is None:
-        obs = Observation(jnp.zeros(2), jnp.zeros(2), jnp.zeros(2))
+        obs = Observation(jnp.zeros(2), jnp.zeros(2), jnp.zeros(2), None)
     # A command past the limits is clamped (a NaN one stops), and flagged either way.
     asked = jnp.nan_to_num(command.velocity, nan=0.0)
     velocity = jnp.clip(asked, p.v_lo, p.v_hi)
@@ -407,8 +407,21 @@ def _joint_targets(p: WalkParams, body, feet, feet_z, inputs: WalkInputs, obs: O
     torso_xy = body[:2] + _rot2(body[2]) @ p.torso_offset
     torso_pos = jnp.concatenate([torso_xy, p.body_height[None]])
     sole_pos = jnp.concatenate([feet[:, :2], feet_z[:, None]], axis=1)
+    torso_legs = jnp.stack([torso_pos, torso_pos])
+    if obs.encoders is not None:
+        # A tilted robot has also carried its torso away from the plan (it turned about the
+        # support foot): the levelled swing foot is placed from where the torso is, found
+        # from the support foot through the support leg's encoders and θ_IMU.
+        q_sup = jnp.where(support == LEFT, obs.encoders[:6], obs.encoders[6:12])
+        hip_sup = jnp.where(support == LEFT, p.leg.hip_pos[LEFT], p.leg.hip_pos[RIGHT])
+        ankle, r_foot = kin.leg_fk(q_sup, hip_sup, p.leg)
+        sole_in_torso = kin.sole_from_ankle(ankle, r_foot, p.leg)
+        r_meas = r_torso[1 - support]
+        torso_est = sole_pos[support] - r_meas @ sole_in_torso
+        w = jnp.where(level, jnp.max(share), 0.0)
+        torso_legs = torso_legs.at[1 - support].set(torso_pos + w * (torso_est - torso_pos))
     r_feet = kin.rot_z(feet[:, 2]) @ kin.rpy_to_matrix(inputs.foot_rpy)
-    rel_pos = jnp.einsum("lji,lj->li", r_torso, sole_pos - torso_pos)  # R_torso^T (p - p_torso)
+    rel_pos = jnp.einsum("lji,lj->li", r_torso, sole_pos - torso_legs)  # R_torso^T (p - p_torso)
     rel_rot = jnp.swapaxes(r_torso, -1, -2) @ r_feet
     legs = kin.leg_ik(kin.ankle_from_sole(rel_pos, rel_rot, p.leg), rel_rot, p.leg.hip_pos, p.leg)
     up = jnp.swapaxes(r_torso, -1, -2)[:, :, 2]     # world up in each leg's torso frame

@@ -104,6 +104,19 @@ def test_imu_estimate_tracks_true_tilt_while_walking(mjx_runs):
         assert err.max() < 2.0, (name, err.max(axis=0))
 
 
+def test_foot_tilt_estimate_tracks_true_support_foot_tilt(mjx_runs):
+    """θ_foot (encoders + FK + θ_IMU) against the support foot's true roll and pitch."""
+    from pushrec_jax import kinematics as kin
+
+    for name in SCENARIOS:
+        trace, _ = mjx_runs[name]
+        sup = trace.support
+        rot = trace.foot_rot[np.arange(len(sup)), sup]
+        true = np.asarray(kin.matrix_to_rpy(jnp.asarray(rot)))[:, :2]
+        err = np.degrees(np.abs(true[:250] - trace.theta_foot[:250]))
+        assert err.max() < 2.0, (name, err.max(axis=0))
+
+
 @pytest.mark.parametrize("name", ["forward", "turning", "in_place"])
 def test_same_controller_walks_mujoco_c(robot, walk_cfg, walk_params, name):
     cmd, inputs = rollout.constant_schedule(WALK_TICKS, walk.WalkCommand.make(*SCENARIOS[name]))
