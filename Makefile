@@ -17,8 +17,10 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install -q -e '.[dev]'
 	touch $(STAMP)
 
+# Until the trainer lands: stand, push from behind with 1.2 N s, recover with the hand-tuned
+# table, report (the bare walk falls at this impulse).
 train: $(STAMP)
-	$(PY) experiments/push_demo.py --seconds 2 --impulse-ns 0.3
+	$(PY) experiments/push_demo.py --seconds 2 --impulse-ns 1.2 --recovery default
 
 test: $(STAMP)
 	$(PY) -m pytest -q tests

@@ -113,11 +113,13 @@ def load_table(name, spec):
     with np.load(name, allow_pickle=False) as z:
         missing = [f for f in policy.TableParams._fields if f not in z.files]
         if missing:
-            raise SystemExit(f"push_demo: {name} lacks {', '.join(missing)}")
+            print(f"push_demo: {name} lacks {', '.join(missing)}", file=sys.stderr)
+            raise SystemExit(2)
         arrays = [np.asarray(z[f], np.float32) for f in policy.TableParams._fields]
     if any(a.shape != policy.shape(spec) for a in arrays):
-        raise SystemExit(f"push_demo: {name} holds a table of shape {arrays[0].shape}, "
-                         f"the config's table is {policy.shape(spec)}")
+        print(f"push_demo: {name} holds a table of shape {arrays[0].shape}, the config's "
+              f"table is {policy.shape(spec)}", file=sys.stderr)
+        raise SystemExit(2)
     return policy.TableParams(*arrays)
 
 
