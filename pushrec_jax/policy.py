@@ -71,7 +71,8 @@ def default_table(spec: TableSpec) -> TableParams:
 
     ankle: p_aux follows the torso tilt and its rate, like a PD on the inverted pendulum;
     hip: off (see below);
-    step: a capture step once the tilt rate passes 1.0 rad/s, x_capture ~ ω · z_CoM · τ
+    step: a capture step once the tilt rate passes 1.0 rad/s (3 cm sagittal, 6 cm lateral
+          punch), x_capture ~ ω · z_CoM · τ
     (eq. 6 with the CoM speed estimated from the tilt rate).
     """
     p = np.zeros((4, N_CTRL, N_CHAN, N_IN), np.float32)   # (param, controller, channel, input)
@@ -86,6 +87,9 @@ def default_table(spec: TableSpec) -> TableParams:
     # step
     p[db, step, :, gyro], p[punch, step, :, gyro], p[sat, step, :, gyro] = 1.0, 0.03, 0.1
     p[gain, step, :, gyro] = 0.05
+    # Sideways the swing foot must also clear the stance width: a larger punch there lifted
+    # the largest lateral push survived standing from 1.4 to 1.6 N s (docs/RECOVERY.md).
+    p[punch, step, 1, gyro] = 0.06
     cells = spec.cells
     tile = lambda a: jnp.broadcast_to(jnp.asarray(a), cells + a.shape)  # noqa: E731
     return TableParams(*(tile(p[k]) for k in range(4)))
