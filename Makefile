@@ -6,6 +6,8 @@ STAMP := $(VENV)/.installed
 # JAX's persistent compilation cache: MJX compiles once per shape per machine.
 export JAX_COMPILATION_CACHE_DIR ?= $(CURDIR)/.cache/jax
 export PYTHONUNBUFFERED := 1
+# XLA CPU: the multithreaded Eigen pool can wedge on large vmapped programs (jaxsetup.py).
+export XLA_FLAGS ?= --xla_cpu_multi_thread_eigen=false
 
 .PHONY: install train test clean
 

@@ -1,5 +1,7 @@
 """Shared fixtures: one robot, one compiled MJX rollout per session, JAX's persistent cache."""
 
+import pushrec_jax  # noqa: F401  (first: it guards XLA's CPU thread pool before JAX starts)
+
 import jax
 import pytest
 

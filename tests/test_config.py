@@ -1,5 +1,7 @@
 """Config: overrides with type checks, JSON round trip, one-line errors at config time."""
 
+import os
+
 import pytest
 
 from pushrec_jax import config as config_lib
@@ -39,3 +41,14 @@ def test_sixty_hz_robot_rate():
     assert cfg.validate().sim.substeps == 10
     with pytest.raises(ConfigError):
         config_lib.apply_overrides(Config(), ["sim.control_hz=60"]).validate()
+
+
+def test_cpu_thread_pool_guard_keeps_a_user_setting(monkeypatch):
+    from pushrec_jax import jaxsetup
+
+    monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=true --foo")
+    jaxsetup.guard_cpu_thread_pool()
+    assert os.environ["XLA_FLAGS"] == "--xla_cpu_multi_thread_eigen=true --foo"
+    monkeypatch.setenv("XLA_FLAGS", "--foo")
+    jaxsetup.guard_cpu_thread_pool()
+    assert os.environ["XLA_FLAGS"] == "--foo " + jaxsetup.EIGEN_FLAG
