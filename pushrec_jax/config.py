@@ -211,6 +211,71 @@ class EnvConfig:
 
 
 @dataclasses.dataclass(frozen=True)
+class ESConfig:
+    """The optimiser of the table (es.py): its structure is static, its numbers traced."""
+
+    algorithm: str = "kohl_stone"      # kohl_stone (the paper's) | openes
+    candidates: int = 20               # perturbed tables per episode
+    trials: int = 20                   # trials per episode: candidates x pushes each faces
+    sigma: float = 0.1                 # perturbation, in units of each parameter's scale
+    learning_rate: float = 0.05        # step of the optax transformation, same units
+    optimizer: str = "sgd"             # sgd | adam
+    impulse_min_ns: float = 0.8        # training pushes: |J| uniform in [min, max], any
+    impulse_max_ns: float = 2.2        # direction, at push.time_s (and any walk phase)
+
+    @property
+    def pushes(self) -> int:
+        """Pushes each candidate faces per episode (common random numbers)."""
+        return self.trials // self.candidates
+
+    def validate(self) -> None:
+        if self.algorithm not in ("kohl_stone", "openes"):
+            raise ConfigError(f"es.algorithm must be kohl_stone or openes, got {self.algorithm!r}")
+        if self.optimizer not in ("sgd", "adam"):
+            raise ConfigError(f"es.optimizer must be sgd or adam, got {self.optimizer!r}")
+        if not (isinstance(self.candidates, int) and self.candidates >= 2):
+            raise ConfigError(f"es.candidates must be an integer >= 2, got {self.candidates!r}")
+        if self.algorithm == "openes" and self.candidates % 2:
+            raise ConfigError(f"es.candidates must be even for openes (antithetic pairs), "
+                              f"got {self.candidates}")
+        if not isinstance(self.trials, int) or self.trials < self.candidates \
+                or self.trials % self.candidates:
+            raise ConfigError(f"es.trials={self.trials!r} is not a whole multiple of "
+                              f"es.candidates={self.candidates} (every candidate faces the "
+                              f"same pushes)")
+        _positive(self, "sigma", "learning_rate", "impulse_max_ns")
+        if not (0 <= self.impulse_min_ns <= self.impulse_max_ns):
+            raise ConfigError(f"es: need 0 <= impulse_min_ns <= impulse_max_ns, got "
+                              f"{self.impulse_min_ns!r}, {self.impulse_max_ns!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """The episode loop (train.py) and its final evaluation."""
+
+    episodes: int = 100
+    init: str = "default"              # start from the hand-tuned table or from zeros
+    checkpoint_every: int = 10         # episodes between checkpoints
+    region_directions: int = 16        # stability-region grid of the final evaluation
+    region_max_ns: float = 3.0
+    region_magnitudes: int = 15
+    region_phases: int = 4             # walk phases sampled when env.walk is not stop
+
+    def validate(self) -> None:
+        if self.init not in ("default", "zeros"):
+            raise ConfigError(f"train.init must be default or zeros, got {self.init!r}")
+        for n in ("episodes", "checkpoint_every", "region_directions", "region_magnitudes",
+                  "region_phases"):
+            v = getattr(self, n)
+            if not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):
+                raise ConfigError(f"train.{n} must be a positive integer, got {v!r}")
+        if self.region_directions < 16:
+            raise ConfigError(f"train.region_directions must be >= 16, got "
+                              f"{self.region_directions}")
+        _positive(self, "region_max_ns")
+
+
+@dataclasses.dataclass(frozen=True)
 class Config:
     """The whole configuration of a run."""
 
@@ -221,6 +286,8 @@ class Config:
     recovery: RecoveryConfig = RecoveryConfig()
     push: PushConfig = PushConfig()
     env: EnvConfig = EnvConfig()
+    es: ESConfig = ESConfig()
+    train: TrainConfig = TrainConfig()
 
     def validate(self) -> "Config":
         for f in dataclasses.fields(self):

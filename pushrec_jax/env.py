@@ -131,7 +131,7 @@ class PushRecoveryEnv(Env):
 
     def reset_with(self, rng, impulse_ns, push_step, phase_index=0) -> State:
         """A trial from start state `phase_index` with a given push (traced numbers)."""
-        data, start = jax.tree.map(lambda x: x[phase_index], self.start_states())
+        data, start = jax.tree.map(lambda x: jnp.asarray(x)[phase_index], self.start_states())
         carry = EnvCarry(data, start.loop, recovery.initial_state(), start.walk_ws,
                          jnp.asarray(0, jnp.int32), jnp.asarray(push_step, jnp.int32),
                          jnp.asarray(impulse_ns, jnp.float32), jnp.asarray(False), rng)

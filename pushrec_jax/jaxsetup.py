@@ -4,18 +4,27 @@ MJX programs take tens of seconds to compile on a CPU; with the cache a second r
 same shapes loads them from disk. The directory is $JAX_COMPILATION_CACHE_DIR or
 .cache/jax at the project root (the Makefile sets the same).
 
-XLA's CPU backend runs large vmapped programs on a multithreaded Eigen pool that can wedge
-(the process sits at 0 % CPU forever; seen here once in a CI run of the Brax-wrapped env
-test, and reported upstream for vmapped graphs). `--xla_cpu_multi_thread_eigen=false`
-avoids it for a few per cent of CPU speed; `guard_cpu_thread_pool` adds it to XLA_FLAGS
-unless the user set that flag themselves. It is read when the backend starts, so the
-package applies it on import. It does nothing on a GPU.
+On a CPU, MJX's Newton solver and mass-matrix solves call Cholesky and triangular solves.
+Vmapped, jaxlib hands the whole batch to one LAPACK call, which splits it over XLA's
+intra-op thread pool (`ParallelBatchMap`) and waits; on this 2-core machine and in CI that
+wait sometimes never ends: the process sits at 0 % CPU for good (seen here in `gdb`:
+`lapack_spotrf_ffi` -> `ParallelBatchMap` -> `BlockingCounter::Wait`, every worker idle;
+1 hang in 2 fresh-compile runs of the Brax env test). `unbatch_lapack_on_cpu` lowers
+batched calls on the CPU to a `lax.map` of one-matrix LAPACK calls instead: no batch to
+split, no wait (0 hangs in 5 runs), and 17 % slower trials (13.0 vs 15.2 trials/s, batch 32)
+where XLA's own HLO Cholesky was 4.7x slower. GPUs are untouched. `robot.mjx()`, the one
+door to MJX, applies it.
+`guard_cpu_thread_pool` also turns off multithreaded Eigen (upstream reports of vmapped
+programs wedging in that pool), unless the user set that flag.
 """
 
 from __future__ import annotations
 
 import os
 from pathlib import Path
+
+# No JAX import at module level: `pushrec_jax/__init__` imports this module, and the robot
+# runtime must run without JAX.
 
 DEFAULT_DIR = Path(__file__).resolve().parent.parent / ".cache" / "jax"
 EIGEN_FLAG = "--xla_cpu_multi_thread_eigen=false"
@@ -26,6 +35,53 @@ def guard_cpu_thread_pool() -> None:
     flags = os.environ.get("XLA_FLAGS", "")
     if "xla_cpu_multi_thread_eigen" not in flags:
         os.environ["XLA_FLAGS"] = f"{flags} {EIGEN_FLAG}".strip()
+
+
+_LINALG_INSTALLED = False
+
+
+def unbatch_lapack_on_cpu() -> bool:
+    """On the CPU, lower batched `cholesky` and `triangular_solve` to a loop of one-matrix
+    LAPACK calls (see above); unbatched calls and other platforms are unchanged.
+
+    It reaches into JAX's lowering registry; where that has moved it changes nothing and
+    returns False, so a newer JAX still runs (with the upstream behaviour).
+    """
+    global _LINALG_INSTALLED
+    if _LINALG_INSTALLED:
+        return True
+    try:
+        import jax
+        from jax._src.interpreters import mlir
+        from jax._src.lax import linalg
+
+        chol_lapack = linalg._cholesky_cpu_lowering
+        trsm_lapack = linalg._triangular_solve_cpu_lower
+    except (ImportError, AttributeError):
+        return False
+
+    def looped(prim, n_args, lapack):
+        def loop(*args, **params):
+            # (..., m, k) operands -> one matrix per iteration of a lax.map
+            batch = args[0].shape[:-2]
+            flat = [a.reshape((-1,) + a.shape[-2:]) for a in args]
+            out = jax.lax.map(lambda xs: prim.bind(*xs, **params), tuple(flat))
+            return out.reshape(batch + out.shape[-2:])
+
+        looped_lowering = mlir.lower_fun(loop, multiple_results=False)
+
+        def lowering(ctx, *args, **params):
+            if all(len(a.shape) == 2 for a in ctx.avals_in[:n_args]):
+                return lapack(ctx, *args, **params)
+            return looped_lowering(ctx, *args, **params)
+        return lowering
+
+    mlir.register_lowering(linalg.cholesky_p, looped(linalg.cholesky_p, 1, chol_lapack),
+                           platform="cpu")
+    mlir.register_lowering(linalg.triangular_solve_p,
+                           looped(linalg.triangular_solve_p, 2, trsm_lapack), platform="cpu")
+    _LINALG_INSTALLED = True
+    return True
 
 
 def enable_compilation_cache(path: str | os.PathLike | None = None) -> Path:

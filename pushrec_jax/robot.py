@@ -297,7 +297,12 @@ def build_spec(model: mujoco.MjModel, desc: RobotDescription = DARWIN_HP) -> Rob
 @functools.cache
 def mjx():
     """The `mujoco.mjx` module. Its import prints a note about the optional Warp backend to
-    stdout, which would break `--json` output, so the import is done with stdout captured."""
+    stdout, which would break `--json` output, so the import is done with stdout captured.
+    Every MJX user comes through here, so this is also where the CPU linalg lowering that
+    avoids XLA's thread-pool deadlock is installed (jaxsetup)."""
+    from pushrec_jax import jaxsetup  # noqa: PLC0415
+
+    jaxsetup.unbatch_lapack_on_cpu()
     with contextlib.redirect_stdout(io.StringIO()):
         from mujoco import mjx as module  # noqa: PLC0415
     return module

@@ -1,5 +1,11 @@
 """Push trials (paper Sec. IV.B): reset, one impulse, `env.trial_s` of control, a score.
 
+- `run`: one trial (traceable).
+- `evaluate`: candidates x pushes, vmapped, every candidate facing the same pushes
+  (common random numbers); `Pushes` and `draw_pushes` describe and sample them.
+- `stability_region`: the grid sweep of impulse direction x magnitude (and walk phase)
+  that gives the largest impulse survived per direction and the region's area.
+
 A trial runs the table policy in closed loop: each tick the high-level controller maps the
 latest observation and the walk / strategy phases to A (`policy.act`), the recovery
 controllers and the walk turn A into joint targets, MJX steps the physics. Its fitness is
@@ -8,10 +14,12 @@ controllers and the walk turn A into joint targets, MJX steps the physics. Its f
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from pushrec_jax import policy, recovery
 from pushrec_jax.env import PushRecoveryEnv
@@ -76,3 +84,112 @@ def run(env: PushRecoveryEnv, params: policy.TableParams, impulse_ns, push_step,
                        jnp.any(trace.ps_step)])
     fitness = -mean_r - cfg.env.fall_penalty * fell
     return TrialResult(fitness, mean_r, fell, fired), trace
+
+
+class Pushes(NamedTuple):
+    """A batch of P pushes (leading axis P on every field)."""
+
+    impulse_ns: jnp.ndarray   # (P, 2) J, N*s, world x / y
+    push_step: jnp.ndarray    # (P,) physics step of the push into the trial
+    phase_index: jnp.ndarray  # (P,) start state (walk phase; 0 standing)
+    key: jnp.ndarray          # (P, 2) sensor-noise key of each trial
+
+
+def draw_pushes(env: PushRecoveryEnv, key, n: int, impulse_min_ns, impulse_max_ns) -> Pushes:
+    """n pushes: |J| uniform in [min, max], direction uniform, walk phase uniform over the
+    start states; the push lands at `push.time_s`. Numbers may be traced; n is static."""
+    k_mag, k_dir, k_phase, k_noise = jax.random.split(key, 4)
+    mag = jax.random.uniform(k_mag, (n,), minval=impulse_min_ns, maxval=impulse_max_ns)
+    a = jax.random.uniform(k_dir, (n,), maxval=2 * jnp.pi)
+    n_phases = jax.tree.leaves(env.start_states())[0].shape[0]
+    return Pushes(jnp.stack([mag * jnp.cos(a), mag * jnp.sin(a)], -1).astype(jnp.float32),
+                  jnp.full((n,), env.push_step(), jnp.int32),
+                  jax.random.randint(k_phase, (n,), 0, n_phases),
+                  jax.random.split(k_noise, n))
+
+
+def evaluate(env: PushRecoveryEnv, params_batch: policy.TableParams,
+             pushes: Pushes) -> TrialResult:
+    """Every candidate (leading axis C of `params_batch`) against every push (axis P):
+    a TrialResult of (C, P) arrays. Traceable; jit it once per (C, P)."""
+    def one(params, impulse, push_step, phase, key):
+        return run(env, params, impulse, push_step, phase, key)[0]
+
+    over_pushes = jax.vmap(one, in_axes=(None, 0, 0, 0, 0))
+    return jax.vmap(over_pushes, in_axes=(0, None, None, None, None))(
+        params_batch, *pushes)
+
+
+class Grid(NamedTuple):
+    """A stability-region sweep: directions (deg, 0 = from behind toward +x, 90 toward +y),
+    magnitudes (N*s, increasing) and walk phases (start-state indices)."""
+
+    directions_deg: tuple[float, ...]
+    magnitudes_ns: tuple[float, ...]
+    phases: tuple[int, ...] = (0,)
+
+    @staticmethod
+    def make(n_directions: int = 16, max_ns: float = 3.0, n_magnitudes: int = 15,
+             phases=(0,)) -> "Grid":
+        if n_directions < 3 or n_magnitudes < 1 or not max_ns > 0:
+            raise ValueError("grid: need >= 3 directions, >= 1 magnitude and max_ns > 0")
+        return Grid(tuple(float(d) for d in np.arange(n_directions) * 360.0 / n_directions),
+                    tuple(float(m) for m in np.linspace(max_ns / n_magnitudes, max_ns,
+                                                        n_magnitudes)),
+                    tuple(int(p) for p in phases))
+
+
+class Region(NamedTuple):
+    """The stability region of one table (NumPy; phase axis first)."""
+
+    directions_deg: np.ndarray   # (D,)
+    max_impulse_ns: np.ndarray   # (Ph, D) largest |J| below the first fall, per direction
+    area_ns2: np.ndarray         # (Ph,) area of that polygon in the (J_x, J_y) plane, N^2 s^2
+    survived: np.ndarray         # (Ph, D, M) bool, every grid point
+
+
+def region_area(directions_deg, radii) -> np.ndarray:
+    """Area (N^2 s^2) of the star polygon with `radii` (..., D) at `directions_deg` (D,),
+    closed around the circle: 1/2 sum r_i r_{i+1} sin(angle between them)."""
+    a = np.radians(np.asarray(directions_deg, np.float64))
+    gap = np.sin(np.diff(np.concatenate([a, a[:1] + 2 * math.pi])))
+    r = np.asarray(radii, np.float64)
+    return 0.5 * np.sum(r * np.roll(r, -1, axis=-1) * gap, axis=-1)
+
+
+def largest_survived(magnitudes_ns, survived) -> np.ndarray:
+    """Largest magnitude below the first fall along each ray (0 if the smallest fell)."""
+    m = np.asarray(magnitudes_ns)
+    ok = np.cumprod(np.asarray(survived), axis=-1).astype(bool)
+    return np.where(ok.any(-1), np.max(np.where(ok, m, 0.0), axis=-1), 0.0)
+
+
+def region_pushes(env: PushRecoveryEnv, grid: Grid) -> Pushes:
+    """The grid as one flat batch of pushes, ordered (phase, direction, magnitude)."""
+    ph, d, m = np.meshgrid(np.asarray(grid.phases), np.radians(grid.directions_deg),
+                           np.asarray(grid.magnitudes_ns), indexing="ij")
+    imp = np.stack([m * np.cos(d), m * np.sin(d)], -1).reshape(-1, 2).astype(np.float32)
+    n = imp.shape[0]
+    return Pushes(jnp.asarray(imp), jnp.full((n,), env.push_step(), jnp.int32),
+                  jnp.asarray(ph.reshape(-1), jnp.int32),
+                  jax.random.split(jax.random.PRNGKey(0), n))
+
+
+def stability_region(env: PushRecoveryEnv, params_batch: policy.TableParams, grid: Grid,
+                     evaluate_fn=None) -> list[Region]:
+    """The region of each table in `params_batch` (leading axis C) over `grid`.
+
+    `evaluate_fn(params_batch, pushes) -> TrialResult` defaults to a fresh jit of `evaluate`;
+    pass one in to share its compilation between calls of the same shapes.
+    """
+    fn = evaluate_fn or jax.jit(lambda p, q: evaluate(env, p, q))
+    res = fn(params_batch, region_pushes(env, grid))
+    shape = (len(grid.phases), len(grid.directions_deg), len(grid.magnitudes_ns))
+    fell = np.asarray(res.fell).reshape((-1,) + shape)
+    out = []
+    for c in range(fell.shape[0]):
+        survived = ~fell[c]
+        r = largest_survived(grid.magnitudes_ns, survived)
+        out.append(Region(np.asarray(grid.directions_deg), r,
+                          region_area(grid.directions_deg, r), survived))
+    return out

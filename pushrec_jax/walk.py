@@ -68,6 +68,7 @@ class WalkParams(NamedTuple):
     total_mass: jnp.ndarray     # kg
     distal_mass: jnp.ndarray    # (6,) mass hanging below each leg joint, kg
     com_offset: jnp.ndarray     # (2,) standing CoM ahead of / beside the body point, m
+    foot_edges: jnp.ndarray     # (3,) sole box from the sole point: heel x, toe x, half-width
 
 
 def walk_params(cfg: WalkConfig, spec: RobotSpec) -> WalkParams:
@@ -106,6 +107,9 @@ def walk_params(cfg: WalkConfig, spec: RobotSpec) -> WalkParams:
         total_mass=f32(spec.total_mass_kg),
         distal_mass=f32(spec.leg_distal_mass_kg),
         com_offset=f32(spec.com_xy_m - soles[:, :2].mean(axis=0)),
+        foot_edges=f32([spec.foot_center_m[0] - 0.5 * spec.foot_size_m[0],
+                        spec.foot_center_m[0] + 0.5 * spec.foot_size_m[0],
+                        0.5 * spec.foot_size_m[1]]),
         leg=LegGeometry(f32(spec.leg.hip_pos), f32(spec.leg.thigh_m), f32(spec.leg.shank_m),
                         f32(spec.leg.ankle_to_sole_m)),
     )
@@ -392,6 +396,16 @@ def _load_offsets(q, sole, up, weight, p: WalkParams):
     return -p.compliance * load * jnp.sum(moment * axes, axis=-1)
 
 
+def _pivot_edge(p: WalkParams, r_foot_world, min_tilt_rad=0.02):
+    """Point of the sole box (sole frame) a foot with world orientation `r_foot_world` rests
+    on: the toe or heel, the inner or outer edge, the sole point itself below `min_tilt_rad`."""
+    up = r_foot_world[2]                       # world up in the foot frame
+    ex = jnp.where(up[0] < 0, p.foot_edges[1], p.foot_edges[0])
+    ey = -jnp.sign(up[1]) * p.foot_edges[2]
+    return jnp.stack([jnp.where(jnp.abs(up[0]) > min_tilt_rad, ex, 0.0),
+                      jnp.where(jnp.abs(up[1]) > min_tilt_rad, ey, 0.0), 0.0])
+
+
 def _joint_targets(p: WalkParams, body, feet, feet_z, inputs: WalkInputs, obs: Observation, ws,
                    support, weight):
     """IK of both soles from the walk-frame poses of torso and feet, plus the offsets."""
@@ -417,7 +431,12 @@ def _joint_targets(p: WalkParams, body, feet, feet_z, inputs: WalkInputs, obs: O
         ankle, r_foot = kin.leg_fk(q_sup, hip_sup, p.leg)
         sole_in_torso = kin.sole_from_ankle(ankle, r_foot, p.leg)
         r_meas = r_torso[1 - support]
-        torso_est = sole_pos[support] - r_meas @ sole_in_torso
+        # A tipped support foot pivots on the edge it stands on, which stays where the plan
+        # put it; the flat foot's terms cancel.
+        edge = _pivot_edge(p, r_meas @ r_foot)
+        ground = sole_pos[support] + jnp.concatenate([_rot2(feet[support, 2]) @ edge[:2],
+                                                      jnp.zeros(1)])
+        torso_est = ground - r_meas @ (sole_in_torso + r_foot @ edge)
         w = jnp.where(level, jnp.max(share), 0.0)
         torso_legs = torso_legs.at[1 - support].set(torso_pos + w * (torso_est - torso_pos))
     r_feet = kin.rot_z(feet[:, 2]) @ kin.rpy_to_matrix(inputs.foot_rpy)

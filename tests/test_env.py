@@ -87,9 +87,9 @@ def test_default_table_signatures_ankle_and_step(env, run_trials):
         offset = tr.soles[k, 0, :, :2] - tr.feet[k, 0, :, :2]
         planned = tr.swing_end[k, start + 1, :2] + offset[swing]
         landed = tr.soles[k, end + 1, swing, :2]
-        if k == 0:  # from behind: lands within 2 cm of its capture point. Pushed sideways it
-            # still misses by about 2.3 cm (the support foot rolls on its edge): issue 4.
-            assert np.linalg.norm(landed - planned) < 0.02, (k, landed, planned)
+        # Lands within 2 cm of its capture point (measured: 1.3 cm from behind, 1.6 cm
+        # sideways, where the support foot rolls onto its edge).
+        assert np.linalg.norm(landed - planned) < 0.02, (k, landed, planned)
         # The pivot foot stayed put while the other one stepped.
         pivot_move = np.abs(tr.soles[k, start:end, pivot, :2] - tr.soles[k, start, pivot, :2])
         assert pivot_move.max() < 0.005

@@ -85,3 +85,23 @@ def test_push_changes_momentum_by_the_impulse(robot):
     np.testing.assert_allclose(gravity_free, impulse, rtol=0.02)
     physics.mj_step(m, spec, d, spec.q_stand, 1.0, None)
     assert np.all(d.xfrc_applied == 0)  # one step only
+
+
+def test_cpu_linalg_avoids_the_lapack_thread_pool(robot):
+    """Batched Cholesky solves reach LAPACK one matrix at a time on the CPU (jaxsetup), and
+    give the same numbers as a single solve."""
+    import jax
+    import jax.numpy as jnp
+
+    from pushrec_jax import robot as robot_lib
+
+    robot_lib.mjx()
+    m = jax.random.normal(jax.random.PRNGKey(0), (3, 4, 6))
+    a, b = m @ jnp.swapaxes(m, 1, 2), jnp.ones((3, 4))
+    one = lambda a, b: jax.scipy.linalg.cho_solve(jax.scipy.linalg.cho_factor(a), b)  # noqa: E731
+    solve = jax.jit(jax.vmap(one))
+    if jax.default_backend() == "cpu":
+        assert "while" in solve.lower(a, b).as_text()
+    x = solve(a, b)
+    for i in range(3):
+        assert jnp.allclose(x[i], jax.jit(one)(a[i], b[i]), atol=1e-5)

@@ -1,0 +1,102 @@
+"""The stability region of a table: the largest impulse survived per direction, and its area.
+
+    python experiments/stability_region.py --recovery none --json
+    python experiments/stability_region.py --params runs/quick/params.npz --walk forward --json
+    python experiments/stability_region.py --recovery default --figure region.png
+
+Each grid point (direction x magnitude, and walk phase when walking) is one push trial in MJX;
+`max_impulse_ns` is the largest magnitude below the first fall along each direction (with
+several phases, the smallest over them), `area_ns2` the area of that polygon in the (J_x, J_y)
+plane in N^2 s^2 (with several phases, their mean; per phase in `area_ns2_by_phase`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import time
+from pathlib import Path
+
+
+def parse(argv):
+    from pushrec_jax import config as config_lib
+    from pushrec_jax import export
+    from pushrec_jax.config import ConfigError
+
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--params", default=None, metavar="PATH.npz", help="an exported table")
+    g.add_argument("--recovery", choices=("none", "default"), default=None)
+    p.add_argument("--walk", choices=("stop", "inplace", "forward"), default="stop")
+    p.add_argument("--directions", type=int, default=16)
+    p.add_argument("--max-ns", type=float, default=3.0)
+    p.add_argument("--magnitudes", type=int, default=15)
+    p.add_argument("--phases", type=int, default=4, help="walk phases when walking")
+    p.add_argument("--set", action="append", default=[], metavar="a.b=value")
+    p.add_argument("--figure", default=None, metavar="PATH.png")
+    p.add_argument("--json", action="store_true")
+    args = p.parse_args(argv)
+    try:
+        cfg = config_lib.Config()
+        table_name = args.params or args.recovery or "default"
+        if args.params:
+            ex = export.load(args.params)
+            cfg = config_lib.from_dict(config_lib.Config, ex.config)
+        cfg = config_lib.apply_overrides(cfg, args.set)
+        cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, walk=args.walk))
+        cfg = config_lib.apply_overrides(cfg, [
+            f"train.region_directions={args.directions}", f"train.region_max_ns={args.max_ns}",
+            f"train.region_magnitudes={args.magnitudes}", f"train.region_phases={args.phases}"])
+        cfg.validate()
+        if args.figure and not Path(args.figure).parent.is_dir():
+            raise ConfigError(f"--figure {args.figure}: no such folder")
+    except (ConfigError, export.ExportError) as err:
+        p.exit(2, f"stability_region: {err}\n")
+    return args, cfg, table_name
+
+
+def main(argv=None) -> int:
+    args, cfg, table_name = parse(sys.argv[1:] if argv is None else argv)
+    from pushrec_jax.jaxsetup import enable_compilation_cache
+
+    enable_compilation_cache()
+    import jax
+
+    from pushrec_jax import env as env_lib
+    from pushrec_jax import evaluate, train, trial
+
+    t0 = time.perf_counter()
+    env = env_lib.PushRecoveryEnv(cfg)
+    table, _ = evaluate.named_table(table_name, cfg.table, env.robot)
+    grid = train.region_grid(cfg, env)
+    region = trial.stability_region(env, jax.tree.map(lambda x: x[None], table), grid)[0]
+    label = "learned" if args.params else table_name
+    if args.figure:
+        evaluate.plot_regions({label: region}, args.figure,
+                              title=f"Stability region ({cfg.env.walk}): {label}")
+    report = {
+        "table": table_name,
+        "walk": cfg.env.walk,
+        "area_ns2": round(float(region.area_ns2.mean()), 4),
+        "area_ns2_by_phase": [round(float(a), 4) for a in region.area_ns2],
+        "phases": list(grid.phases),
+        "directions_deg": list(grid.directions_deg),
+        "max_impulse_ns": [round(float(x), 3) for x in region.max_impulse_ns.min(axis=0)],
+        "trials": len(grid.phases) * len(grid.directions_deg) * len(grid.magnitudes_ns),
+        "wall_s": round(time.perf_counter() - t0, 2),
+        "backend": jax.default_backend(),
+    }
+    if args.figure:
+        report["figure"] = args.figure
+    if args.json:
+        print(json.dumps(report))
+    else:
+        print(f"{table_name} ({cfg.env.walk}): area {report['area_ns2']:.3f} N^2 s^2; "
+              f"max impulse per direction {report['max_impulse_ns']}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

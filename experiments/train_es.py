@@ -1,0 +1,76 @@
+"""Train the push-recovery table with the paper's policy gradient (or OpenES) on MJX.
+
+    python experiments/train_es.py                          # preset quick: a 2-core CPU
+    python experiments/train_es.py --preset paper           # 20 trials x 100 episodes
+    python experiments/train_es.py --preset gpu --out runs/gpu
+    python experiments/train_es.py --set es.sigma=0.2 --set env.walk=forward --episodes 50
+    python experiments/train_es.py --out runs/quick --resume  # go on from the checkpoint
+
+Writes under --out: metrics.jsonl / metrics.csv (one row per episode), checkpoint.npz (every
+train.checkpoint_every episodes, atomically), config.json, params.npz (the robot export),
+stability_region.png (learned vs hand-tuned vs none) and summary.json.
+Bad input (unknown preset or key, wrong value, trials that do not fit the candidates, an
+output folder that cannot be written) prints one line and exits with code 2 before any
+compilation.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+
+def parse(argv):
+    from pushrec_jax import train
+    from pushrec_jax.config import ConfigError
+
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--preset", default="quick", help=f"one of {', '.join(train.PRESETS)}")
+    p.add_argument("--episodes", type=int, default=None, help="override train.episodes")
+    p.add_argument("--set", action="append", default=[], metavar="a.b=value",
+                   help="config override, repeatable (after the preset)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", default=None, help="output folder (default runs/<preset>)")
+    p.add_argument("--resume", action="store_true", help="go on from --out/checkpoint.npz")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--json", action="store_true", help="print summary.json to stdout")
+    args = p.parse_args(argv)
+    try:
+        sets = list(args.set)
+        if args.episodes is not None:
+            sets.append(f"train.episodes={args.episodes}")
+        cfg = train.preset_config(args.preset, sets)
+        out = train.check_out_dir(args.out or f"runs/{args.preset}")
+    except ConfigError as err:
+        p.exit(2, f"train_es: {err}\n")
+    return args, cfg, out
+
+
+def main(argv=None) -> int:
+    args, cfg, out = parse(sys.argv[1:] if argv is None else argv)
+    from pushrec_jax import checkpoint, train
+    from pushrec_jax.jaxsetup import enable_compilation_cache
+
+    enable_compilation_cache()
+    try:
+        run = train.train(cfg, out, seed=args.seed, resume=args.resume,
+                          progress=not args.no_progress)
+    except checkpoint.CheckpointError as err:
+        print(f"train_es: {err}", file=sys.stderr)
+        return 2
+    summary = train.finish(run, out, args.seed)
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        a = summary["area_ns2"]
+        print(f"{summary['episodes']} episodes in {summary['wall_s']:.0f} s "
+              f"({summary['backend']}, {summary['devices']} device(s)); fitness "
+              f"{summary['fitness_first']:.3f} -> {summary['fitness_last']:.3f}; region area "
+              f"(N^2 s^2): none {a['none']:.2f}, default {a['default']:.2f}, "
+              f"learned {a['learned']:.2f}; wrote {out}/params.npz", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,99 @@
+"""Atomic save / resume of the whole training state.
+
+A checkpoint is one `.npz` (no pickle): the leaves of the training-state pytree as
+`leaf_0000 ...`, the number of leaves, the episode reached, and the run's config as JSON so
+that a resume with another config is refused instead of silently mixed. Loading needs a
+template state of the same structure (a fresh `init`): the leaves go back into its treedef.
+
+Writes go to a temporary file in the same folder, are flushed to disk, then renamed over
+the old checkpoint (`os.replace` is atomic on POSIX): a crash mid-write leaves the previous
+checkpoint intact.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+import zipfile
+from pathlib import Path
+
+import numpy as np
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that cannot resume this run; the message says why in one line."""
+
+
+def save(path: str | os.PathLike, state, episode: int, config_json: str) -> Path:
+    import jax
+
+    leaves = jax.tree.leaves(state)
+    arrays = {f"leaf_{i:04d}": np.asarray(x) for i, x in enumerate(leaves)}
+    arrays.update(n_leaves=np.asarray(len(leaves)), episode=np.asarray(episode),
+                  config_json=np.asarray(config_json))
+    for k, a in arrays.items():
+        if a.dtype.kind == "f" and np.any(np.isnan(a)):   # +-inf bounds are legitimate
+            raise CheckpointError(f"checkpoint: refusing to save NaN in {k}")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            np.savez(f, **arrays)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def check_config(path: str | os.PathLike, config_json: str) -> None:
+    """Refuse (CheckpointError) a checkpoint written under another config: cheap, so a
+    resume can say so before anything compiles."""
+    path = Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            written = str(z["config_json"])
+    except FileNotFoundError:
+        raise CheckpointError(f"{path}: no checkpoint to resume from") from None
+    except (zipfile.BadZipFile, OSError, ValueError, EOFError, KeyError):
+        raise CheckpointError(f"{path}: not a readable checkpoint (truncated?)") from None
+    if json.loads(written) != json.loads(config_json):
+        raise CheckpointError(f"{path}: written by a run with another config; resume with the "
+                              f"same --preset and --set, or use a new --out")
+
+
+def load(path: str | os.PathLike, template, config_json: str):
+    """(state, episode) from `path`, its leaves put into `template`'s structure."""
+    import jax
+    import jax.numpy as jnp
+
+    path = Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            raw = {k: z[k] for k in z.files}
+    except FileNotFoundError:
+        raise CheckpointError(f"{path}: no checkpoint to resume from") from None
+    except (zipfile.BadZipFile, OSError, ValueError, EOFError):
+        raise CheckpointError(f"{path}: not a readable checkpoint (truncated?)") from None
+    for k in ("n_leaves", "episode", "config_json"):
+        if k not in raw:
+            raise CheckpointError(f"{path}: missing field '{k}'")
+    if json.loads(str(raw["config_json"])) != json.loads(config_json):
+        raise CheckpointError(f"{path}: written by a run with another config; resume with the "
+                              f"same --preset and --set, or use a new --out")
+    leaves, treedef = jax.tree.flatten(template)
+    if int(raw["n_leaves"]) != len(leaves):
+        raise CheckpointError(f"{path}: holds {int(raw['n_leaves'])} arrays, this state has "
+                              f"{len(leaves)}")
+    new = []
+    for i, ref in enumerate(leaves):
+        a = raw[f"leaf_{i:04d}"]
+        if a.shape != np.shape(ref) or a.dtype != np.asarray(ref).dtype:
+            raise CheckpointError(f"{path}: array {i} is {a.dtype} {a.shape}, expected "
+                                  f"{np.asarray(ref).dtype} {np.shape(ref)}")
+        new.append(jnp.asarray(a))
+    return jax.tree.unflatten(treedef, new), int(raw["episode"])

@@ -1,0 +1,265 @@
+"""The robot `.npz`: the trained high-level table and everything the robot needs with it.
+
+Flat named arrays, no pickle (DESIGN: export). One file holds:
+
+| key | what |
+| --- | --- |
+| `schema_version` | int, `SCHEMA_VERSION` |
+| `policy_kind` | `"table"` |
+| `robot_name`, `robot_mjcf_sha256` | the robot it was trained for and a hash of its MJCF |
+| `table_deadband`, `table_gain`, `table_punch`, `table_saturation` | float32, `policy.shape(spec)` |
+| `table_imu_edges`, `table_gyro_edges`, `table_foot_edges` | float64 bin edges (rad, rad/s, rad) |
+| `table_use_ws`, `table_use_ps_hip`, `table_use_ps_step` | bool: which phases index the table |
+| `recovery_limits` | float32 (3,): p_aux max (m), θ_target max (rad), x_capture max (m) |
+| `recovery_json` | the low-level controllers' constants (`RecoveryConfig`) as JSON |
+| `walk_json`, `walk_tau_s`, `walk_com_height_m`, `walk_t_step_s` | the walk the table was trained on |
+| `sensors_json` | the IMU filter and the sensor model |
+| `control_hz`, `dt_s` | control rate and physics step of training |
+| `config_json` | the whole training `Config` as JSON |
+
+`save` writes through a temporary file and renames it, so an existing export is never left
+half-written. `load` checks every field and raises `ExportError` with one line naming it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import re
+import tempfile
+import zipfile
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+
+SCHEMA_VERSION = 1
+TABLE_FIELDS = ("deadband", "gain", "punch", "saturation")
+N_CTRL, N_CHAN, N_IN = 3, 2, 3   # controllers x channels x inputs, as in policy.py
+
+
+class ExportError(ValueError):
+    """A `.npz` that is not a valid export for this robot; the message names the field."""
+
+
+class Export(NamedTuple):
+    """A loaded export: NumPy arrays and the parsed JSON sections."""
+
+    table: dict            # TABLE_FIELDS -> float32 array (*cells, 3, 2, 3)
+    edges: dict            # imu / gyro / foot -> float64 (n,)
+    use: dict              # ws / ps_hip / ps_step -> bool
+    recovery_limits: np.ndarray
+    recovery: dict
+    walk: dict
+    walk_tau_s: float
+    walk_com_height_m: float
+    walk_t_step_s: float
+    sensors: dict
+    control_hz: float
+    dt_s: float
+    config: dict
+    robot_name: str
+    robot_mjcf_sha256: str
+
+    def cells(self) -> tuple[int, ...]:
+        return (len(self.edges["imu"]) + 1, len(self.edges["gyro"]) + 1,
+                len(self.edges["foot"]) + 1, 4 if self.use["ws"] else 1,
+                2 if self.use["ps_hip"] else 1, 2 if self.use["ps_step"] else 1)
+
+
+def mjcf_sha256(mjcf: str | os.PathLike) -> str:
+    """sha256 over the MJCF file and the files it includes (in order of inclusion)."""
+    h = hashlib.sha256()
+    seen: list[Path] = []
+
+    def add(path: Path):
+        if path in seen:
+            return
+        seen.append(path)
+        text = path.read_bytes()
+        h.update(text)
+        for inc in re.findall(rb'<include\s+file="([^"]+)"', text):
+            add(path.parent / inc.decode())
+
+    add(Path(mjcf).resolve())
+    return h.hexdigest()
+
+
+def to_arrays(cfg, robot, table) -> dict[str, np.ndarray]:
+    """The export's named arrays for `table` (a `policy.TableParams`) trained under `cfg`."""
+    from pushrec_jax import config as config_lib
+    from pushrec_jax import lipm
+
+    spec, rec = cfg.table, cfg.recovery
+    arrays = {f"table_{n}": np.asarray(getattr(table, n), np.float32) for n in TABLE_FIELDS}
+    for n, a in arrays.items():
+        if not np.all(np.isfinite(a)):
+            raise ExportError(f"{n}: refusing to export non-finite values")
+    com_h = robot.spec.com_height_m
+    arrays.update(
+        schema_version=np.asarray(SCHEMA_VERSION, np.int32),
+        policy_kind=np.asarray("table"),
+        robot_name=np.asarray(robot_desc_name(robot)),
+        robot_mjcf_sha256=np.asarray(mjcf_sha256(robot_mjcf(robot))),
+        table_imu_edges=np.asarray(spec.imu_edges, np.float64).reshape(-1),
+        table_gyro_edges=np.asarray(spec.gyro_edges, np.float64).reshape(-1),
+        table_foot_edges=np.asarray(spec.foot_edges, np.float64).reshape(-1),
+        table_use_ws=np.asarray(spec.use_ws),
+        table_use_ps_hip=np.asarray(spec.use_ps_hip),
+        table_use_ps_step=np.asarray(spec.use_ps_step),
+        recovery_limits=np.asarray([rec.p_aux_max_m, rec.theta_target_max_rad,
+                                    rec.x_capture_max_m], np.float32),
+        recovery_json=np.asarray(json.dumps(config_lib.to_dict(rec), sort_keys=True)),
+        walk_json=np.asarray(json.dumps(config_lib.to_dict(cfg.walk), sort_keys=True)),
+        walk_tau_s=np.asarray(cfg.walk.tau_s if cfg.walk.tau_s is not None
+                              else float(lipm.tau_from_height(com_h)), np.float32),
+        walk_com_height_m=np.asarray(com_h, np.float32),
+        walk_t_step_s=np.asarray(cfg.walk.t_step_s, np.float32),
+        sensors_json=np.asarray(json.dumps(config_lib.to_dict(cfg.sensors), sort_keys=True)),
+        control_hz=np.asarray(cfg.sim.control_hz, np.float32),
+        dt_s=np.asarray(cfg.sim.dt_s, np.float32),
+        config_json=np.asarray(config_lib.to_json(cfg)),
+    )
+    return arrays
+
+
+def robot_desc_name(robot) -> str:
+    return robot.spec.description.name
+
+
+def robot_mjcf(robot) -> Path:
+    return Path(robot.spec.description.mjcf)
+
+
+def save(path: str | os.PathLike, cfg, robot, table) -> Path:
+    """Write the export atomically: a temporary file in the same folder, then a rename."""
+    arrays = to_arrays(cfg, robot, table)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            np.savez(f, **arrays)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+_SCALARS = {
+    "schema_version": "i", "control_hz": "f", "dt_s": "f", "walk_tau_s": "f",
+    "walk_com_height_m": "f", "walk_t_step_s": "f",
+    "table_use_ws": "b", "table_use_ps_hip": "b", "table_use_ps_step": "b",
+}
+_STRINGS = ("policy_kind", "robot_name", "robot_mjcf_sha256", "recovery_json", "walk_json",
+            "sensors_json", "config_json")
+REQUIRED = (tuple(_SCALARS) + _STRINGS + tuple(f"table_{n}" for n in TABLE_FIELDS)
+            + ("table_imu_edges", "table_gyro_edges", "table_foot_edges", "recovery_limits"))
+
+
+def load(path: str | os.PathLike, robot=None) -> Export:
+    """Read and check an export; with `robot`, also that it was made for this robot's MJCF.
+
+    Raises `ExportError` naming the file and the field: not a `.npz` (or truncated), a
+    missing field, a wrong type or shape, non-finite numbers, another schema or robot.
+    """
+    path = Path(path)
+    where = path.name
+    if not path.is_file():
+        raise ExportError(f"{path}: no such file")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            raw = {k: z[k] for k in z.files}
+    except (zipfile.BadZipFile, OSError, ValueError, EOFError) as err:
+        raise ExportError(f"{where}: not a readable .npz export (truncated or corrupt?): "
+                          f"{err}") from None
+    missing = [k for k in REQUIRED if k not in raw]
+    if missing:
+        raise ExportError(f"{where}: missing field '{missing[0]}'"
+                          + (f" (and {len(missing) - 1} more)" if len(missing) > 1 else ""))
+    vals = {}
+    for k, kind in _SCALARS.items():
+        a = raw[k]
+        ok = a.shape == () and {"i": a.dtype.kind in "iu", "f": a.dtype.kind in "fiu",
+                                "b": a.dtype.kind == "b"}[kind]
+        if not ok or (kind == "f" and not np.isfinite(a)):
+            raise ExportError(f"{where}: field '{k}' must be a finite scalar of kind "
+                              f"{kind}, got {a.dtype} {a.shape}")
+        vals[k] = a.item()
+    for k in _STRINGS:
+        if raw[k].shape != () or raw[k].dtype.kind != "U":
+            raise ExportError(f"{where}: field '{k}' must be a string")
+        vals[k] = str(raw[k])
+    if vals["schema_version"] != SCHEMA_VERSION:
+        raise ExportError(f"{where}: field 'schema_version' is {vals['schema_version']}, this "
+                          f"runtime reads {SCHEMA_VERSION}")
+    if vals["policy_kind"] != "table":
+        raise ExportError(f"{where}: field 'policy_kind' is {vals['policy_kind']!r}; only "
+                          f"'table' is known")
+    parsed = {}
+    for k in ("recovery_json", "walk_json", "sensors_json", "config_json"):
+        try:
+            parsed[k] = json.loads(vals[k])
+        except json.JSONDecodeError:
+            raise ExportError(f"{where}: field '{k}' is not valid JSON") from None
+    edges = {}
+    for n in ("imu", "gyro", "foot"):
+        e = raw[f"table_{n}_edges"]
+        if e.ndim != 1 or e.dtype.kind != "f" or not np.all(np.isfinite(e)) \
+                or np.any(np.diff(e) <= 0) or np.any(e <= 0):
+            raise ExportError(f"{where}: field 'table_{n}_edges' must be positive increasing "
+                              f"floats")
+        edges[n] = e.astype(np.float64)
+    use = {n: bool(vals[f"table_use_{n}"]) for n in ("ws", "ps_hip", "ps_step")}
+    lim = raw["recovery_limits"]
+    if lim.shape != (3,) or lim.dtype.kind != "f" or not np.all(np.isfinite(lim)) \
+            or np.any(lim <= 0):
+        raise ExportError(f"{where}: field 'recovery_limits' must be 3 positive floats")
+    ex = Export({}, edges, use, lim.astype(np.float32), parsed["recovery_json"],
+                parsed["walk_json"], vals["walk_tau_s"], vals["walk_com_height_m"],
+                vals["walk_t_step_s"], parsed["sensors_json"], vals["control_hz"],
+                vals["dt_s"], parsed["config_json"], vals["robot_name"],
+                vals["robot_mjcf_sha256"])
+    want = ex.cells() + (N_CTRL, N_CHAN, N_IN)
+    for n in TABLE_FIELDS:
+        a = raw[f"table_{n}"]
+        if a.shape != want or a.dtype != np.float32:
+            raise ExportError(f"{where}: field 'table_{n}' has {a.dtype} {a.shape}, the bin "
+                              f"edges ask for float32 {want}")
+        if not np.all(np.isfinite(a)):
+            raise ExportError(f"{where}: field 'table_{n}' holds non-finite numbers")
+        if n in ("deadband", "saturation") and np.any(a < 0):
+            raise ExportError(f"{where}: field 'table_{n}' must be >= 0")
+        ex.table[n] = a
+    if robot is not None:
+        name, sha = robot_desc_name(robot), mjcf_sha256(robot_mjcf(robot))
+        if ex.robot_name != name:
+            raise ExportError(f"{where}: field 'robot_name' is {ex.robot_name!r}, this robot "
+                              f"is {name!r}")
+        if ex.robot_mjcf_sha256 != sha:
+            raise ExportError(f"{where}: field 'robot_mjcf_sha256' does not match "
+                              f"{robot_mjcf(robot).name} (exported for another model version)")
+    return ex
+
+
+def table_params(ex: Export):
+    """The table as a `policy.TableParams` of JAX arrays."""
+    import jax.numpy as jnp
+
+    from pushrec_jax import policy
+
+    return policy.TableParams(*(jnp.asarray(ex.table[n]) for n in TABLE_FIELDS))
+
+
+def table_spec(ex: Export):
+    """The `TableSpec` the export was trained with."""
+    from pushrec_jax.config import TableSpec
+
+    return TableSpec(tuple(float(x) for x in ex.edges["imu"]),
+                     tuple(float(x) for x in ex.edges["gyro"]),
+                     tuple(float(x) for x in ex.edges["foot"]),
+                     ex.use["ws"], ex.use["ps_hip"], ex.use["ps_step"])

@@ -1,0 +1,320 @@
+"""Training the table: one jitted `train_step`, a thin episode loop, metrics and checkpoints.
+
+Each episode, as in the paper's algorithm (Sec. IV.B, Kohl & Stone's policy gradient):
+
+    candidates = es.ask(state)                  # C perturbed tables
+    pushes     = draw P pushes                  # shared by every candidate (CRN)
+    fitness    = mean over pushes of trial fitness(candidate, push)
+    state      = es.tell(state, candidates, fitness)
+
+`train_step` also evaluates the current table (the ES mean) on the same pushes, which is
+what the progress bar and `fitness_*` report. Per-episode keys come from
+`fold_in(PRNGKey(seed), episode)`, so a run resumed from episode k draws exactly what an
+uninterrupted one would.
+
+Presets (`PRESETS`) are lists of `--set` overrides on the default `Config`:
+`quick` (a 2-core CPU in minutes), `paper` (20 trials x 100 episodes), `gpu` (thousands of
+trials per episode on one accelerator).
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import os
+import time
+from pathlib import Path
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.flatten_util import ravel_pytree
+
+from pushrec_jax import checkpoint, es, export, policy, trial
+from pushrec_jax import config as config_lib
+from pushrec_jax.config import Config, ConfigError
+from pushrec_jax.env import PushRecoveryEnv
+
+PRESETS: dict[str, list[str]] = {
+    # A real improvement on a 2-core CPU in a few minutes: the paper's small table and
+    # optimiser, a few pushes per candidate so the comparison is not one push's luck.
+    "quick": ["es.algorithm=kohl_stone", "es.candidates=16", "es.trials=64",
+              "es.sigma=0.3", "es.learning_rate=0.5", "train.episodes=30",
+              "train.checkpoint_every=5", "train.region_magnitudes=12"],
+    # The paper's budget: 20 trials per episode, 100 episodes, its optimiser.
+    "paper": ["es.algorithm=kohl_stone", "es.candidates=20", "es.trials=20",
+              "es.sigma=0.3", "es.learning_rate=0.5", "train.episodes=100"],
+    # Thousands of trials per episode on one accelerator: OpenES, the large table.
+    "gpu": ["table.imu_edges=[0.05,0.15]", "table.gyro_edges=[0.5,1.5]",
+            "table.foot_edges=[0.05]", "table.use_ws=true", "table.use_ps_hip=true",
+            "table.use_ps_step=true", "es.algorithm=openes", "es.candidates=512",
+            "es.trials=4096", "es.sigma=0.2", "es.learning_rate=0.05",
+            "es.optimizer=adam", "train.episodes=100", "train.region_magnitudes=20"],
+}
+
+# The unit of each table parameter, per input (θ_IMU rad, θ_gyro rad/s, θ_foot rad) and per
+# controller output (p_aux m, θ_target rad, x_capture m): one σ fits them all (es.py).
+INPUT_UNIT = np.array([0.05, 0.5, 0.05], np.float32)
+OUTPUT_UNIT = np.array([0.01, 0.1, 0.03], np.float32)
+
+
+def preset_config(name: str, overrides: list[str] = (), base: Config | None = None) -> Config:
+    """The preset's `Config` with `overrides` applied after it; validated."""
+    if name not in PRESETS:
+        raise ConfigError(f"unknown preset {name!r} (choose from {', '.join(PRESETS)})")
+    cfg = config_lib.apply_overrides(base or Config(), PRESETS[name])
+    return config_lib.apply_overrides(cfg, list(overrides)).validate()
+
+
+def parameter_bounds(cfg: Config) -> tuple[policy.TableParams, policy.TableParams,
+                                           policy.TableParams]:
+    """(scale, lower, upper) as tables: deadband, saturation >= 0; punch in [0, limit];
+    saturation <= limit; gains free."""
+    shp = policy.shape(cfg.table)
+    r = cfg.recovery
+    limit = np.array([r.p_aux_max_m, r.theta_target_max_rad, r.x_capture_max_m], np.float32)
+    out = OUTPUT_UNIT[:, None, None]
+    inp = INPUT_UNIT[None, None, :]
+    lim = limit[:, None, None]
+    b = lambda a: np.broadcast_to(np.asarray(a, np.float32), shp)  # noqa: E731
+    inf = np.float32(np.inf)
+    scale = policy.TableParams(b(inp), b(out / inp), b(out), b(out))
+    lower = policy.TableParams(b(0.0), b(-inf), b(0.0), b(0.0))
+    upper = policy.TableParams(b(inf), b(inf), b(lim), b(lim))
+    return scale, lower, upper
+
+
+class EpisodeMetrics(NamedTuple):
+    fitness: jnp.ndarray        # the current table, mean over the episode's pushes
+    fall_rate: jnp.ndarray      # ... and its share of falls
+    fitness_mean: jnp.ndarray   # candidates: mean fitness
+    fitness_best: jnp.ndarray   # candidates: best fitness
+    candidate_fall_rate: jnp.ndarray
+
+
+class Trainer:
+    """Holds the env, the strategy and the jitted `train_step` of one configuration."""
+
+    def __init__(self, cfg: Config, robot=None):
+        self.cfg = cfg.validate()
+        self.env = PushRecoveryEnv(cfg, robot)
+        e = cfg.es
+        self.strategy = es.make(e.algorithm, e.candidates, e.optimizer)
+        self.hyper = es.ESHyper(jnp.float32(e.sigma), jnp.float32(e.learning_rate))
+        start = (policy.default_table(cfg.table) if cfg.train.init == "default"
+                 else policy.zeros(cfg.table))
+        self.x0, self.unravel = ravel_pytree(start)
+        self.scale, self.lower, self.upper = (ravel_pytree(t)[0]
+                                              for t in parameter_bounds(cfg))
+        self.train_step = jax.jit(self._train_step)
+
+    @property
+    def trials_per_episode(self) -> int:
+        """Trials the optimiser sees per episode (the current table's are extra)."""
+        return self.cfg.es.candidates * self.cfg.es.pushes
+
+    def init(self) -> es.ESState:
+        return es.init(self.strategy, self.x0, self.hyper, self.scale, self.lower, self.upper)
+
+    def table(self, state: es.ESState) -> policy.TableParams:
+        return policy.project(self.unravel(state.mean))
+
+    def _train_step(self, state: es.ESState, hyper: es.ESHyper, key):
+        k_ask, k_push = jax.random.split(key)
+        cand = es.ask(self.strategy, state, k_ask, hyper)                 # (C, n)
+        tables = jax.vmap(self.unravel)(jnp.concatenate([cand, state.mean[None]]))
+        e = self.cfg.es
+        pushes = trial.draw_pushes(self.env, k_push, e.pushes, e.impulse_min_ns,
+                                   e.impulse_max_ns)
+        res = trial.evaluate(self.env, tables, pushes)                   # (C + 1, P)
+        fit = jnp.mean(res.fitness, axis=1)
+        fell = jnp.mean(res.fell.astype(jnp.float32), axis=1)
+        new = es.tell(self.strategy, state, cand, fit[:-1], hyper)
+        return new, EpisodeMetrics(fit[-1], fell[-1], jnp.mean(fit[:-1]), jnp.max(fit[:-1]),
+                                   jnp.mean(fell[:-1]))
+
+
+def episode_key(seed: int, episode: int):
+    return jax.random.fold_in(jax.random.PRNGKey(seed), episode)
+
+
+# --- the run on disk --------------------------------------------------------------------
+
+METRIC_FIELDS = ("episode", "fitness", "fall_rate", "fitness_mean", "fitness_best",
+                 "candidate_fall_rate", "trials_per_s", "wall_s")
+
+
+def check_out_dir(out: str | os.PathLike) -> Path:
+    """Create `out` (or find it) and prove it writable; ConfigError otherwise."""
+    out = Path(out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / ".write_test"
+        probe.write_text("ok")
+        probe.unlink()
+    except OSError as err:
+        raise ConfigError(f"--out {out}: cannot write there ({err.strerror or err})") from None
+    return out
+
+
+def _rewrite_metrics(out: Path, rows: list[dict]) -> None:
+    """metrics.jsonl and metrics.csv holding exactly `rows` (atomic replace of each)."""
+    for name, write in (("metrics.jsonl", _write_jsonl), ("metrics.csv", _write_csv)):
+        tmp = out / f".{name}.tmp"
+        with open(tmp, "w", newline="") as f:
+            write(f, rows)
+        os.replace(tmp, out / name)
+
+
+def _write_jsonl(f, rows):
+    for r in rows:
+        f.write(json.dumps(r) + "\n")
+
+
+def _write_csv(f, rows):
+    w = csv.DictWriter(f, fieldnames=METRIC_FIELDS)
+    w.writeheader()
+    w.writerows(rows)
+
+
+def _read_metrics(out: Path) -> list[dict]:
+    p = out / "metrics.jsonl"
+    if not p.is_file():
+        return []
+    return [json.loads(line) for line in p.read_text().splitlines() if line.strip()]
+
+
+class RunResult(NamedTuple):
+    trainer: Trainer
+    state: es.ESState
+    rows: list
+    wall_s: float
+    compile_s: float
+
+
+def train(cfg: Config, out: str | os.PathLike, seed: int = 0, resume: bool = False,
+          stop_after: int | None = None, progress: bool = True, robot=None,
+          on_episode: Callable[[dict], None] | None = None,
+          trainer: Trainer | None = None) -> RunResult:
+    """Run (or resume) the episode loop, writing metrics and checkpoints under `out`.
+
+    `stop_after` ends the loop after that many episodes in total (as if interrupted); the
+    checkpoint then holds the state reached. Pass a `trainer` built for the same `cfg` to
+    reuse its compiled `train_step`.
+    """
+    t_start = time.perf_counter()
+    out = check_out_dir(out)
+    cfg_json = config_lib.to_json(cfg)
+    ckpt = out / "checkpoint.npz"
+    if resume and ckpt.is_file():
+        checkpoint.check_config(ckpt, cfg_json)     # before anything compiles
+    if trainer is not None and config_lib.to_json(trainer.cfg) != cfg_json:
+        raise ConfigError("train: the trainer passed in was built for another config")
+    trainer = trainer or Trainer(cfg, robot)
+    state, start = trainer.init(), 0
+    rows: list[dict] = []
+    if resume and ckpt.is_file():
+        state, start = checkpoint.load(ckpt, state, cfg_json)
+        rows = [r for r in _read_metrics(out) if r["episode"] < start]
+    (out / "config.json").write_text(cfg_json)
+    _rewrite_metrics(out, rows)
+    end = cfg.train.episodes if stop_after is None else min(stop_after, cfg.train.episodes)
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+        bar = tqdm(total=cfg.train.episodes, initial=start, unit="ep", dynamic_ncols=True)
+    compile_s = 0.0
+    n_trials = trainer.trials_per_episode + cfg.es.pushes
+    with open(out / "metrics.jsonl", "a") as fj, open(out / "metrics.csv", "a", newline="") as fc:
+        writer = csv.DictWriter(fc, fieldnames=METRIC_FIELDS)
+        for ep in range(start, end):
+            t0 = time.perf_counter()
+            new, m = trainer.train_step(state, trainer.hyper, episode_key(seed, ep))
+            m = jax.tree.map(float, jax.device_get(m))
+            dt = time.perf_counter() - t0
+            if ep == start:
+                compile_s = dt
+            state = new
+            row = dict(episode=ep, **m._asdict(), trials_per_s=n_trials / dt,
+                       wall_s=time.perf_counter() - t_start)
+            rows.append(row)
+            fj.write(json.dumps(row) + "\n")
+            fj.flush()
+            writer.writerow(row)
+            fc.flush()
+            if bar is not None:
+                bar.set_postfix(fitness=f"{m.fitness:.3f}", falls=f"{m.fall_rate:.0%}",
+                                trials_s=f"{n_trials / dt:.0f}")
+                bar.update(1)
+            if on_episode is not None:
+                on_episode(row)
+            done = ep + 1
+            if done % cfg.train.checkpoint_every == 0 or done == end:
+                checkpoint.save(ckpt, state, done, cfg_json)
+    if bar is not None:
+        bar.close()
+    return RunResult(trainer, state, rows, time.perf_counter() - t_start, compile_s)
+
+
+def region_grid(cfg: Config, env: PushRecoveryEnv) -> trial.Grid:
+    """The final evaluation's grid: standing, or `train.region_phases` phases of a step."""
+    t = cfg.train
+    n_phases = jax.tree.leaves(env.start_states())[0].shape[0]
+    k = min(t.region_phases, n_phases) if cfg.env.walk != "stop" else 1
+    phases = tuple(int(p) for p in np.linspace(0, n_phases, k, endpoint=False).astype(int))
+    return trial.Grid.make(t.region_directions, t.region_max_ns, t.region_magnitudes, phases)
+
+
+def finish(run: RunResult, out: str | os.PathLike, seed: int, figure: bool = True) -> dict:
+    """Export the table, compare regions (none / default / learned), write summary.json."""
+    out = Path(out)
+    trainer, cfg = run.trainer, run.trainer.cfg
+    learned = trainer.table(run.state)
+    export.save(out / "params.npz", cfg, trainer.env.robot, learned)
+    tables = {"none": policy.zeros(cfg.table), "default": policy.default_table(cfg.table),
+              "learned": learned}
+    grid = region_grid(cfg, trainer.env)
+    batch = jax.tree.map(lambda *x: jnp.stack(x), *tables.values())
+    t0 = time.perf_counter()
+    regions = dict(zip(tables, trial.stability_region(trainer.env, batch, grid)))
+    region_s = time.perf_counter() - t0
+    rows = run.rows
+    summary = {
+        "episodes": len(rows),
+        "trials_per_episode": trainer.trials_per_episode,
+        "fitness_first": rows[0]["fitness"] if rows else None,
+        "fitness_last": rows[-1]["fitness"] if rows else None,
+        "fall_rate_first": rows[0]["fall_rate"] if rows else None,
+        "fall_rate_last": rows[-1]["fall_rate"] if rows else None,
+        "wall_s": round(run.wall_s, 2),
+        "first_episode_s": round(run.compile_s, 2),
+        "region_s": round(region_s, 2),
+        "devices": jax.device_count(),
+        "backend": jax.default_backend(),
+        "device_kind": jax.devices()[0].device_kind,
+        "seed": seed,
+        "walk": cfg.env.walk,
+        "area_ns2": {k: round(float(np.mean(r.area_ns2)), 4) for k, r in regions.items()},
+        "area_ns2_by_phase": {k: [round(float(a), 4) for a in r.area_ns2]
+                              for k, r in regions.items()},
+        "region_phases": list(grid.phases),
+        "directions_deg": list(grid.directions_deg),
+        "max_impulse_ns": {k: np.round(r.max_impulse_ns.min(axis=0), 3).tolist()
+                           for k, r in regions.items()},
+        "params": str(out / "params.npz"),
+    }
+    if figure:
+        from pushrec_jax import evaluate
+        evaluate.plot_regions(regions, out / "stability_region.png",
+                              title=f"Stability region ({cfg.env.walk}), {len(rows)} episodes")
+        summary["figure"] = str(out / "stability_region.png")
+    tmp = out / ".summary.json.tmp"
+    tmp.write_text(json.dumps(summary, indent=2))
+    os.replace(tmp, out / "summary.json")
+    return summary
+
+
+def replace_episodes(cfg: Config, episodes: int) -> Config:
+    return dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, episodes=episodes))

@@ -1,0 +1,189 @@
+"""Training on MJX: train_step compiles once, resume is exact, export round trip, the CLI's
+bad input, the final evaluation and summary. One tiny config, one compile for the module."""
+
+import json
+import zipfile
+
+import jax
+import numpy as np
+import pytest
+
+from pushrec_jax import checkpoint, export, policy, train, trial
+from pushrec_jax import config as config_lib
+from pushrec_jax.config import ConfigError
+
+TINY = ["es.candidates=2", "es.trials=4", "env.trial_s=0.5", "push.time_s=0.1",
+        "train.episodes=4", "train.checkpoint_every=2", "train.region_magnitudes=1",
+        "train.region_max_ns=0.6", "es.impulse_min_ns=0.5", "es.impulse_max_ns=3.0"]
+
+
+@pytest.fixture(scope="module")
+def tiny_cfg():
+    return train.preset_config("quick", TINY)
+
+
+@pytest.fixture(scope="module")
+def trainer(tiny_cfg, robot):
+    return train.Trainer(tiny_cfg, robot)
+
+
+@pytest.fixture(scope="module")
+def full_run(trainer, tiny_cfg, tmp_path_factory):
+    out = tmp_path_factory.mktemp("full")
+    return out, train.train(tiny_cfg, out, seed=3, progress=False, trainer=trainer)
+
+
+def test_train_step_compiles_once_and_moves_the_table(full_run, trainer):
+    out, run = full_run
+    assert trainer.train_step._cache_size() == 1          # 4 episodes, one compilation
+    assert len(run.rows) == 4
+    x = np.asarray(run.state.mean)
+    assert np.all(np.isfinite(x)) and not np.allclose(x, np.asarray(trainer.x0))
+    lines = (out / "metrics.jsonl").read_text().splitlines()
+    assert [json.loads(s)["episode"] for s in lines] == [0, 1, 2, 3]
+    assert (out / "metrics.csv").read_text().count("\n") == 5   # header + 4 rows
+    table = trainer.table(run.state)
+    assert float(np.min(table.deadband)) >= 0 and float(np.min(table.saturation)) >= 0
+
+
+def test_resume_matches_an_uninterrupted_run(full_run, trainer, tiny_cfg, tmp_path):
+    _, run = full_run
+    part = train.train(tiny_cfg, tmp_path, seed=3, stop_after=2, progress=False,
+                       trainer=trainer)
+    assert len(part.rows) == 2
+    _, ep = checkpoint.load(tmp_path / "checkpoint.npz", trainer.init(),
+                            config_lib.to_json(tiny_cfg))
+    assert ep == 2
+    rest = train.train(tiny_cfg, tmp_path, seed=3, resume=True, progress=False,
+                       trainer=trainer)
+    np.testing.assert_array_equal(np.asarray(rest.state.mean), np.asarray(run.state.mean))
+    assert [r["episode"] for r in rest.rows] == [0, 1, 2, 3]
+    assert trainer.train_step._cache_size() == 1
+    other = train.preset_config("quick", TINY + ["es.sigma=0.5"])
+    with pytest.raises(checkpoint.CheckpointError, match="another config"):
+        train.train(other, tmp_path, seed=3, resume=True, progress=False)
+
+
+def test_export_round_trip_is_exact(full_run, trainer, robot, tmp_path):
+    _, run = full_run
+    table = trainer.table(run.state)
+    path = export.save(tmp_path / "params.npz", trainer.cfg, robot, table)
+    ex = export.load(path, robot)
+    for name in export.TABLE_FIELDS:
+        np.testing.assert_array_equal(ex.table[name], np.asarray(getattr(table, name)))
+    assert export.table_spec(ex) == trainer.cfg.table
+    assert config_lib.from_dict(config_lib.Config, ex.config) == trainer.cfg
+    assert ex.control_hz == trainer.cfg.sim.control_hz
+
+
+def _rewrite(path, tmp_path, **changes):
+    with np.load(path, allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    for k, v in changes.items():
+        if v is None:
+            arrays.pop(k)
+        else:
+            arrays[k] = v
+    bad = tmp_path / "bad.npz"
+    np.savez(bad, **arrays)
+    return bad
+
+
+@pytest.fixture
+def good_export(robot, tmp_path):
+    cfg = config_lib.Config()
+    return export.save(tmp_path / "good.npz", cfg, robot, policy.default_table(cfg.table))
+
+
+def test_truncated_or_mismatched_exports_are_refused(good_export, robot, tmp_path):
+    data = good_export.read_bytes()
+    cut = tmp_path / "cut.npz"
+    cut.write_bytes(data[: len(data) // 2])
+    with pytest.raises(export.ExportError, match="truncated"):
+        export.load(cut)
+    cases = {
+        "table_gain": dict(table_gain=None),
+        "table_punch": dict(table_punch=np.zeros((2, 3), np.float32)),
+        "schema_version": dict(schema_version=np.asarray(99)),
+        "robot_mjcf_sha256": dict(robot_mjcf_sha256=np.asarray("0" * 64)),
+        "robot_name": dict(robot_name=np.asarray("nao")),
+        "table_deadband": dict(table_deadband=np.full(
+            policy.shape(config_lib.Config().table), -1.0, np.float32)),
+        "table_gyro_edges": dict(table_gyro_edges=np.asarray([0.5, 0.2])),
+        "config_json": dict(config_json=np.asarray("{not json")),
+    }
+    for field, change in cases.items():
+        with pytest.raises(export.ExportError, match=field):
+            export.load(_rewrite(good_export, tmp_path, **change), robot)
+    nan = np.asarray(np.load(good_export)["table_gain"]).copy()
+    nan[..., 0] = np.nan
+    with pytest.raises(export.ExportError, match="non-finite"):
+        export.load(_rewrite(good_export, tmp_path, table_gain=nan))
+    assert zipfile.is_zipfile(good_export)      # the good file was never touched
+
+
+def test_export_refuses_nan_and_keeps_the_old_file(good_export, robot):
+    before = good_export.read_bytes()
+    cfg = config_lib.Config()
+    bad = policy.default_table(cfg.table)
+    bad = bad._replace(gain=bad.gain.at[0].set(np.nan))
+    with pytest.raises(export.ExportError, match="non-finite"):
+        export.save(good_export, cfg, robot, bad)
+    assert good_export.read_bytes() == before
+
+
+def test_region_area_and_first_fall():
+    dirs = np.arange(16) * 22.5
+    assert trial.region_area(dirs, np.full(16, 2.0)) == pytest.approx(
+        0.5 * 16 * 4.0 * np.sin(np.radians(22.5)))
+    mags = np.array([0.5, 1.0, 1.5, 2.0])
+    survived = np.array([[True, True, False, True],     # first fall at 1.5: 1.0
+                         [False, True, True, True],     # the smallest fell: 0
+                         [True, True, True, True]])
+    np.testing.assert_array_equal(trial.largest_survived(mags, survived), [1.0, 0.0, 2.0])
+
+
+def test_finish_writes_params_figure_and_summary(full_run, tmp_path_factory):
+    out, run = full_run
+    summary = train.finish(run, out, seed=3)
+    for key in ("episodes", "fitness_first", "fitness_last", "wall_s", "devices", "backend"):
+        assert key in summary
+    assert set(summary["area_ns2"]) == {"none", "default", "learned"}
+    assert summary["devices"] == jax.device_count() and summary["episodes"] == 4
+    assert len(summary["directions_deg"]) == 16
+    # 0.6 N s is survived by every table in every direction: the area of that polygon.
+    ring = trial.region_area(np.arange(16) * 22.5, np.full(16, 0.6))
+    assert summary["area_ns2"]["none"] == pytest.approx(ring, rel=1e-3)
+    on_disk = json.loads((out / "summary.json").read_text())
+    assert on_disk == json.loads(json.dumps(summary))
+    assert (out / "stability_region.png").stat().st_size > 1000
+    export.load(out / "params.npz")
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--preset", "fast"], "unknown preset 'fast'"),
+    (["--set", "es.sigmaa=0.1"], "unknown config key 'es.sigmaa'"),
+    (["--set", "es.candidates=many"], "expected an integer"),
+    (["--set", "es.trials=30"], "es.trials=30 is not a whole multiple of es.candidates=16"),
+    (["--set", "es.algorithm=openes", "--set", "es.candidates=15", "--set", "es.trials=30"],
+     "even for openes"),
+    (["--out", "/proc/forbidden/run"], "--out /proc/forbidden/run: cannot write"),
+])
+def test_cli_bad_input_exits_2_with_one_line(argv, message, capsys):
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location(
+        "train_es", Path(__file__).parent.parent / "experiments" / "train_es.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    with pytest.raises(SystemExit) as exc:
+        mod.main(argv)
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and len(err.splitlines()) == 1, err
+
+
+def test_unknown_preset_is_a_config_error():
+    with pytest.raises(ConfigError, match="unknown preset"):
+        train.preset_config("nope")
