@@ -19,10 +19,10 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install -q -e '.[dev]'
 	touch $(STAMP)
 
-# Until the trainer lands: stand, push from behind with 1.2 N s, recover with the hand-tuned
-# table, report (the bare walk falls at this impulse).
+# The main job at a laptop-sized default: the `quick` preset (runs/quick/: metrics,
+# checkpoint, params.npz, stability_region.png, summary.json).
 train: $(STAMP)
-	$(PY) experiments/push_demo.py --seconds 2 --impulse-ns 1.2 --recovery default
+	$(PY) experiments/train_es.py --preset quick --out runs/quick
 
 test: $(STAMP)
 	$(PY) -m pytest -q tests

@@ -35,6 +35,7 @@ def parse(argv):
     p.add_argument("--resume", action="store_true", help="go on from --out/checkpoint.npz")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true", help="print summary.json to stdout")
+    p.add_argument("--no-figure", action="store_true", help="skip the stability-region figure")
     args = p.parse_args(argv)
     try:
         sets = list(args.set)
@@ -59,7 +60,7 @@ def main(argv=None) -> int:
     except checkpoint.CheckpointError as err:
         print(f"train_es: {err}", file=sys.stderr)
         return 2
-    summary = train.finish(run, out, args.seed)
+    summary = train.finish(run, out, args.seed, figure=not args.no_figure)
     if args.json:
         print(json.dumps(summary))
     else:
