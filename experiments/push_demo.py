@@ -6,8 +6,8 @@
 
 Direction 0 pushes from behind toward +x, 90 toward +y. With --recovery the trial runs the
 walk controller (STOP, or walking with --walk) and the high-level table in MJX: `none` is the
-bare walk, `default` the hand-tuned table, PATH.npz a table saved with the arrays deadband,
-gain, punch, saturation. Prints one JSON object with --json.
+bare walk, `default` the hand-tuned table, PATH.npz a table exported by train_es.py (its
+table spec is taken from the file). Prints one JSON object with --json.
 """
 
 from __future__ import annotations
@@ -104,23 +104,14 @@ def run_mjx(robot, n_steps, push_step, impulse):
 
 
 def load_table(name, spec):
-    from pushrec_jax import policy
+    """(table, its TableSpec): none, default, or an export written by train_es.py."""
+    from pushrec_jax import evaluate, export
 
-    if name == "none":
-        return policy.zeros(spec)
-    if name == "default":
-        return policy.default_table(spec)
-    with np.load(name, allow_pickle=False) as z:
-        missing = [f for f in policy.TableParams._fields if f not in z.files]
-        if missing:
-            print(f"push_demo: {name} lacks {', '.join(missing)}", file=sys.stderr)
-            raise SystemExit(2)
-        arrays = [np.asarray(z[f], np.float32) for f in policy.TableParams._fields]
-    if any(a.shape != policy.shape(spec) for a in arrays):
-        print(f"push_demo: {name} holds a table of shape {arrays[0].shape}, the config's "
-              f"table is {policy.shape(spec)}", file=sys.stderr)
-        raise SystemExit(2)
-    return policy.TableParams(*arrays)
+    try:
+        return evaluate.named_table(name, spec)
+    except export.ExportError as err:
+        print(f"push_demo: {err}", file=sys.stderr)
+        raise SystemExit(2) from None
 
 
 def run_recovery(args, cfg, impulse):
@@ -132,9 +123,9 @@ def run_recovery(args, cfg, impulse):
     from pushrec_jax import env as env_lib
     from pushrec_jax import trial
 
-    cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, walk=args.walk,
-                                                           trial_s=args.seconds))
-    table = load_table(args.recovery, cfg.table)
+    table, spec = load_table(args.recovery, cfg.table)
+    cfg = dataclasses.replace(cfg, table=spec, env=dataclasses.replace(
+        cfg.env, walk=args.walk, trial_s=args.seconds))
     env = env_lib.PushRecoveryEnv(cfg)
     push_step = env.push_step(args.push_time_s) if args.impulse_ns > 0 else -1
     run = jax.jit(lambda j: trial.run(env, table, j, push_step))

@@ -55,7 +55,7 @@ def plot_regions(regions: dict, path: str | os.PathLike | None = None, title: st
         label = f"{name}: {area:.2f} N²s²" + (f" (mean of {n_ph} phases)" if n_ph > 1 else "")
         if n_ph > 1:
             worst = trial.Region(reg.directions_deg, reg.max_impulse_ns.min(axis=0)[None],
-                                 reg.area_ns2, reg.survived)
+                                 reg.area_ns2, reg.survived, reg.fitness)
             p = region_polygon(worst)
             ax.plot(p[:, 0], p[:, 1], "--", color=c, lw=1, alpha=0.8)
         p = region_polygon(reg, 0) if n_ph == 1 else _mean_polygon(reg)
@@ -82,5 +82,5 @@ def plot_regions(regions: dict, path: str | os.PathLike | None = None, title: st
 
 def _mean_polygon(reg: trial.Region) -> np.ndarray:
     mean = trial.Region(reg.directions_deg, reg.max_impulse_ns.mean(axis=0)[None],
-                        reg.area_ns2, reg.survived)
+                        reg.area_ns2, reg.survived, reg.fitness)
     return region_polygon(mean)

@@ -40,9 +40,11 @@ from pushrec_jax.env import PushRecoveryEnv
 PRESETS: dict[str, list[str]] = {
     # A real improvement on a 2-core CPU in a few minutes: the paper's small table and
     # optimiser, a few pushes per candidate so the comparison is not one push's luck.
+    # Pushes in 1.0-2.0 N s: below, every table survives; above, every table falls.
     "quick": ["es.algorithm=kohl_stone", "es.candidates=16", "es.trials=64",
-              "es.sigma=0.3", "es.learning_rate=0.5", "train.episodes=30",
-              "train.checkpoint_every=5", "train.region_magnitudes=12"],
+              "es.sigma=0.3", "es.learning_rate=0.5", "es.impulse_min_ns=1.0",
+              "es.impulse_max_ns=2.0", "train.episodes=40", "train.checkpoint_every=5",
+              "train.region_magnitudes=12"],
     # The paper's budget: 20 trials per episode, 100 episodes, its optimiser.
     "paper": ["es.algorithm=kohl_stone", "es.candidates=20", "es.trials=20",
               "es.sigma=0.3", "es.learning_rate=0.5", "train.episodes=100"],
@@ -281,13 +283,21 @@ def finish(run: RunResult, out: str | os.PathLike, seed: int, figure: bool = Tru
     regions = dict(zip(tables, trial.stability_region(trainer.env, batch, grid)))
     region_s = time.perf_counter() - t0
     rows = run.rows
+    start = "default" if cfg.train.init == "default" else "none"
+    grid_fitness = {k: float(np.mean(r.fitness)) for k, r in regions.items()}
     summary = {
         "episodes": len(rows),
         "trials_per_episode": trainer.trials_per_episode,
-        "fitness_first": rows[0]["fitness"] if rows else None,
-        "fitness_last": rows[-1]["fitness"] if rows else None,
-        "fall_rate_first": rows[0]["fall_rate"] if rows else None,
-        "fall_rate_last": rows[-1]["fall_rate"] if rows else None,
+        # The starting and the learned table on one fixed set of pushes (the region grid):
+        # episode fitness is measured on each episode's own random pushes, too noisy to
+        # compare first with last.
+        "fitness_first": round(grid_fitness[start], 4),
+        "fitness_last": round(grid_fitness["learned"], 4),
+        "fitness_grid": {k: round(v, 4) for k, v in grid_fitness.items()},
+        "episode_fitness_first": rows[0]["fitness"] if rows else None,
+        "episode_fitness_last": rows[-1]["fitness"] if rows else None,
+        "episode_fall_rate_first": rows[0]["fall_rate"] if rows else None,
+        "episode_fall_rate_last": rows[-1]["fall_rate"] if rows else None,
         "wall_s": round(run.wall_s, 2),
         "first_episode_s": round(run.compile_s, 2),
         "region_s": round(region_s, 2),

@@ -146,6 +146,7 @@ class Region(NamedTuple):
     max_impulse_ns: np.ndarray   # (Ph, D) largest |J| below the first fall, per direction
     area_ns2: np.ndarray         # (Ph,) area of that polygon in the (J_x, J_y) plane, N^2 s^2
     survived: np.ndarray         # (Ph, D, M) bool, every grid point
+    fitness: np.ndarray          # (Ph, D, M) trial fitness at every grid point
 
 
 def region_area(directions_deg, radii) -> np.ndarray:
@@ -186,10 +187,11 @@ def stability_region(env: PushRecoveryEnv, params_batch: policy.TableParams, gri
     res = fn(params_batch, region_pushes(env, grid))
     shape = (len(grid.phases), len(grid.directions_deg), len(grid.magnitudes_ns))
     fell = np.asarray(res.fell).reshape((-1,) + shape)
+    fitness = np.asarray(res.fitness).reshape((-1,) + shape)
     out = []
     for c in range(fell.shape[0]):
         survived = ~fell[c]
         r = largest_survived(grid.magnitudes_ns, survived)
         out.append(Region(np.asarray(grid.directions_deg), r,
-                          region_area(grid.directions_deg, r), survived))
+                          region_area(grid.directions_deg, r), survived, fitness[c]))
     return out

@@ -40,3 +40,12 @@ def test_bad_input_exits_2_with_one_line(args, words):
     out = _run(*args, "--engine", "mjx")
     assert out.returncode == 2
     assert words in out.stderr and out.stderr.strip().count("\n") == 0, out.stderr
+
+
+def test_a_corrupt_export_is_refused_before_compiling(tmp_path):
+    bad = tmp_path / "params.npz"
+    bad.write_bytes(b"PK\x03\x04 not really a zip")
+    out = _run("--recovery", str(bad), "--impulse-ns", "1")
+    assert out.returncode == 2
+    assert "params.npz" in out.stderr and "truncated or corrupt" in out.stderr
+    assert out.stderr.strip().count("\n") == 0, out.stderr
