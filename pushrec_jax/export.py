@@ -14,6 +14,7 @@ Flat named arrays, no pickle (DESIGN: export). One file holds:
 | `recovery_json` | the low-level controllers' constants (`RecoveryConfig`) as JSON |
 | `walk_json`, `walk_tau_s`, `walk_com_height_m`, `walk_t_step_s` | the walk the table was trained on |
 | `sensors_json` | the IMU filter and the sensor model |
+| `leg_hip_pos`, `leg_lengths` | float64 (2, 3) hip points (torso frame) and (3,) thigh, shank, ankle-to-sole, m: θ_foot's FK |
 | `control_hz`, `dt_s` | control rate and physics step of training |
 | `config_json` | the whole training `Config` as JSON |
 
@@ -56,6 +57,8 @@ class Export(NamedTuple):
     walk_com_height_m: float
     walk_t_step_s: float
     sensors: dict
+    leg_hip_pos: np.ndarray
+    leg_lengths: np.ndarray
     control_hz: float
     dt_s: float
     config: dict
@@ -117,6 +120,9 @@ def to_arrays(cfg, robot, table) -> dict[str, np.ndarray]:
         walk_com_height_m=np.asarray(com_h, np.float32),
         walk_t_step_s=np.asarray(cfg.walk.t_step_s, np.float32),
         sensors_json=np.asarray(json.dumps(config_lib.to_dict(cfg.sensors), sort_keys=True)),
+        leg_hip_pos=np.asarray(robot.spec.leg.hip_pos, np.float64),
+        leg_lengths=np.asarray([robot.spec.leg.thigh_m, robot.spec.leg.shank_m,
+                                robot.spec.leg.ankle_to_sole_m], np.float64),
         control_hz=np.asarray(cfg.sim.control_hz, np.float32),
         dt_s=np.asarray(cfg.sim.dt_s, np.float32),
         config_json=np.asarray(config_lib.to_json(cfg)),
@@ -158,7 +164,8 @@ _SCALARS = {
 _STRINGS = ("policy_kind", "robot_name", "robot_mjcf_sha256", "recovery_json", "walk_json",
             "sensors_json", "config_json")
 REQUIRED = (tuple(_SCALARS) + _STRINGS + tuple(f"table_{n}" for n in TABLE_FIELDS)
-            + ("table_imu_edges", "table_gyro_edges", "table_foot_edges", "recovery_limits"))
+            + ("table_imu_edges", "table_gyro_edges", "table_foot_edges", "recovery_limits",
+               "leg_hip_pos", "leg_lengths"))
 
 
 def load(path: str | os.PathLike, robot=None) -> Export:
@@ -219,9 +226,17 @@ def load(path: str | os.PathLike, robot=None) -> Export:
     if lim.shape != (3,) or lim.dtype.kind != "f" or not np.all(np.isfinite(lim)) \
             or np.any(lim <= 0):
         raise ExportError(f"{where}: field 'recovery_limits' must be 3 positive floats")
+    for k, shape in (("leg_hip_pos", (2, 3)), ("leg_lengths", (3,))):
+        a = raw[k]
+        if a.shape != shape or a.dtype.kind != "f" or not np.all(np.isfinite(a)):
+            raise ExportError(f"{where}: field '{k}' must be finite floats of shape {shape}")
+    if np.any(raw["leg_lengths"] <= 0):
+        raise ExportError(f"{where}: field 'leg_lengths' must be positive")
     ex = Export({}, edges, use, lim.astype(np.float32), parsed["recovery_json"],
                 parsed["walk_json"], vals["walk_tau_s"], vals["walk_com_height_m"],
-                vals["walk_t_step_s"], parsed["sensors_json"], vals["control_hz"],
+                vals["walk_t_step_s"], parsed["sensors_json"],
+                raw["leg_hip_pos"].astype(np.float64), raw["leg_lengths"].astype(np.float64),
+                vals["control_hz"],
                 vals["dt_s"], parsed["config_json"], vals["robot_name"],
                 vals["robot_mjcf_sha256"])
     want = ex.cells() + (N_CTRL, N_CHAN, N_IN)

@@ -71,7 +71,7 @@ def default_table(spec: TableSpec) -> TableParams:
 
     ankle: p_aux follows the torso tilt and its rate, like a PD on the inverted pendulum;
     hip: off (see below);
-    step: a capture step once the tilt rate passes 1.0 rad/s (3 cm sagittal, 6 cm lateral
+    step: a capture step once the tilt rate passes 1.0 rad/s (3 cm sagittal, 8 cm lateral
           punch), x_capture ~ ω · z_CoM · τ
     (eq. 6 with the CoM speed estimated from the tilt rate).
     """
@@ -87,9 +87,10 @@ def default_table(spec: TableSpec) -> TableParams:
     # step
     p[db, step, :, gyro], p[punch, step, :, gyro], p[sat, step, :, gyro] = 1.0, 0.03, 0.1
     p[gain, step, :, gyro] = 0.05
-    # Sideways the swing foot must also clear the stance width: a larger punch there lifted
-    # the largest lateral push survived standing from 1.4 to 1.6 N s (docs/RECOVERY.md).
-    p[punch, step, 1, gyro] = 0.06
+    # Sideways the swing foot must also clear the stance width: a larger punch there lifts
+    # the largest lateral push survived standing from 1.4 (the bare walk's, and 6 cm's once
+    # the step landed where planned) to 1.6 N s (docs/RECOVERY.md).
+    p[punch, step, 1, gyro] = 0.08
     cells = spec.cells
     tile = lambda a: jnp.broadcast_to(jnp.asarray(a), cells + a.shape)  # noqa: E731
     return TableParams(*(tile(p[k]) for k in range(4)))

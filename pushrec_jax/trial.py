@@ -49,6 +49,10 @@ class TrialTrace(NamedTuple):
     swing_end: jnp.ndarray   # (T, 3) planned landing of the swing foot, walk frame
     feet: jnp.ndarray        # (T, 2, 3) foot poses at the step's start, walk frame
     fallen: jnp.ndarray      # (T,)
+    gyro: jnp.ndarray        # (T, 3) raw readings of the tick (before simulated noise)
+    accel: jnp.ndarray       # (T, 3)
+    encoders: jnp.ndarray    # (T, 20)
+    on_capture_step: jnp.ndarray  # (T,) the walk is executing an overridden step
 
 
 def run(env: PushRecoveryEnv, params: policy.TableParams, impulse_ns, push_step,
@@ -73,7 +77,9 @@ def run(env: PushRecoveryEnv, params: policy.TableParams, impulse_ns, push_step,
                          action.x_capture, d.xpos[torso], d.subtree_com[torso],
                          d.site_xpos[env.spec.sole_site_ids],
                          new.loop.walk.support, new.loop.walk.swing_end, new.loop.walk.feet,
-                         new.fallen)
+                         new.fallen, new.loop.reading.gyro, new.loop.reading.accel,
+                         new.loop.reading.encoders,
+                         new.loop.walk.overridden & new.loop.walk.active)
         return new, row
 
     final, trace = jax.lax.scan(body, state.pipeline_state, None, length=env.n_ticks)

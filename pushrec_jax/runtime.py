@@ -1,0 +1,230 @@
+"""The high-level push-recovery controller for the robot: NumPy only, no JAX.
+
+The robot's own walk controller keeps running its gait; each control tick (50 or 60 Hz) it
+hands this controller the sensor readings and where the walk is, and applies what comes
+back:
+
+    from pushrec_jax.runtime import Controller, WalkPhase
+    ctl = Controller.load("params.npz")
+    out = ctl.step(gyro, accel, joint_angles, WalkPhase(ws, support, on_capture_step), dt)
+    # out.p_aux -> the walk's auxiliary ZMP; out.hip_offset -> hip pitch / roll joints;
+    # out.step_override, out.step_target, out.swing_leg -> the next footstep;
+    # out.swing_kp_scale, out.swing_level -> the capture step's swing leg.
+
+It computes, in float64, exactly what the JAX controller computes in a trial
+(`sensors.update` with no simulated noise or latency, `policy.act`, `recovery.step`):
+θ_IMU from the complementary filter, θ_gyro, θ_foot from the support leg's encoders through
+FK, the table lookup over Ŝ, f(θ; deadband, gain, punch, saturation), PS_hip and PS_step.
+Joint angles are in the exported robot's role order (left leg, right leg: hip yaw, hip roll,
+hip pitch, knee, ankle pitch, ankle roll; then arms and head); only the 12 leg joints are read.
+
+Call order matches the trial: `step` for tick k takes the readings taken after the walk's
+tick k and the walk's WS / support of that tick; its output drives tick k + 1.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from typing import NamedTuple
+
+import numpy as np
+
+from pushrec_jax import export as export_lib
+
+STOP, DS1, SS, DS2 = 0, 1, 2, 3
+LEFT, RIGHT = 0, 1
+IDLE, GOING, RETURNING = 0, 1, 2
+HIP_SIGN = np.array([-1.0, 1.0])       # θ_target (torso bend) -> hip (pitch, roll) joints
+
+
+class WalkPhase(NamedTuple):
+    """What the robot's walk controller reports each tick."""
+
+    ws: int                 # walk state WS: STOP 0, DS1 1, SS 2, DS2 3
+    support: int            # support foot: 0 left, 1 right
+    on_capture_step: bool   # the walk is executing an overridden (capture) step
+
+
+class Output(NamedTuple):
+    """A (eq. 9), the strategy phases and the walk inputs they make (body frame, SI)."""
+
+    p_aux: np.ndarray          # (2,) m, added to the reference ZMP
+    theta_target: np.ndarray   # (2,) rad, the table's hip target this tick (torso bend)
+    x_capture: np.ndarray      # (2,) m, the table's capture offset this tick
+    ps_hip: np.ndarray         # (2,) int, PS_hip per channel (sagittal, lateral)
+    ps_step: bool              # PS_step
+    swing_leg: int             # the leg that makes the capture step (-1: none yet)
+    step_override: bool        # the next footstep goes to step_target
+    step_target: np.ndarray    # (2,) m, latched x_capture from the body point
+    hip_offset: np.ndarray     # (2,) rad, hip pitch and roll joint offsets
+    swing_kp_scale: float      # swing-leg servo gain scale during the capture step
+    swing_level: np.ndarray    # (2,) share of θ_IMU the swing foot levels out
+    theta_imu: np.ndarray      # (2,) roll, pitch: what the table saw
+    theta_gyro: np.ndarray     # (2,)
+    theta_foot: np.ndarray     # (2,)
+
+
+def _rot_x(a):
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+
+
+def _rot_y(a):
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
+def _rot_z(a):
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def accel_tilt(accel) -> np.ndarray:
+    """Roll and pitch of gravity in a specific-force reading (sensors.accel_tilt)."""
+    a = np.asarray(accel, np.float64)
+    return np.array([math.atan2(a[1], a[2]), math.atan2(-a[0], math.hypot(a[1], a[2]))])
+
+
+def foot_tilt(q_leg, theta_imu) -> np.ndarray:
+    """World roll and pitch of a foot: θ_IMU composed with the leg's rotations (FK)."""
+    q = np.asarray(q_leg, np.float64)
+    r_foot = (_rot_z(q[0]) @ _rot_x(q[1]) @ _rot_y(q[2] + q[3]) @ _rot_y(q[4]) @ _rot_x(q[5]))
+    r = _rot_y(theta_imu[1]) @ _rot_x(theta_imu[0]) @ r_foot
+    return np.array([math.atan2(r[2, 1], r[2, 2]), math.atan2(-r[2, 0], math.hypot(r[2, 1],
+                                                                                   r[2, 2]))])
+
+
+def f(x, deadband, gain, punch, saturation) -> np.ndarray:
+    """policy.f: Σ_k sign(x_k) clip(punch_k + gain_k (|x_k| - deadband_k), ±saturation_k)
+    where |x_k| > deadband_k; x (3,), parameters (..., 3)."""
+    past = np.abs(x) - deadband
+    out = np.sign(x) * np.clip(punch + gain * past, -saturation, saturation)
+    return np.sum(np.where(past > 0, out, 0.0), axis=-1)
+
+
+class Controller:
+    """The exported table and the recovery strategies' state machine."""
+
+    def __init__(self, ex: export_lib.Export):
+        self.ex = ex
+        self.table = {k: np.asarray(v, np.float64) for k, v in ex.table.items()}
+        self.edges = ex.edges
+        self.use = ex.use
+        self.limits = np.asarray(ex.recovery_limits, np.float64)
+        rec = ex.recovery
+        self.hip_reach = float(rec["hip_reach"])
+        self.hip_timeout_s = float(rec["hip_timeout_s"])
+        self.hip_return_s = float(rec["hip_return_s"])
+        self.hip_arms = bool(rec["hip_arms"])
+        self.swing_kp_scale = float(rec["swing_kp_scale"])
+        self.level_swing = bool(rec["level_swing"])
+        self.filter_tau_s = float(ex.sensors["filter_tau_s"])
+        self.control_hz = float(ex.control_hz)
+        self.reset()
+
+    @classmethod
+    def load(cls, path: str | os.PathLike, robot=None) -> "Controller":
+        """Load and check an export (`export.load`); `robot` also checks the MJCF hash."""
+        return cls(export_lib.load(path, robot))
+
+    def reset(self, accel=None) -> None:
+        """Forget the strategies' phases; the filter starts on `accel`'s tilt (or the first
+        reading `step` sees)."""
+        self.rpy = None if accel is None else accel_tilt(accel)
+        self.hip_phase = np.zeros(2, np.int64)
+        self.hip_target = np.zeros(2)
+        self.hip_start = np.zeros(2)
+        # float32 like the trained controller's clock: 15 ticks of 0.02 s reach the 0.3 s
+        # timeout on the same tick as in the trials (in float64 one tick earlier).
+        self.hip_time = np.zeros(2, np.float32)
+        self.ps_step = False
+        self.step_target = np.zeros(2)
+        self.swing_leg = -1
+        self.step_started = False
+
+    # --- the pieces, each the NumPy twin of a JAX function ---------------------------------
+    def observe(self, gyro, accel, joint_angles, support: int, dt_s: float):
+        """sensors.update: (θ_IMU, θ_gyro, θ_foot) after one reading."""
+        w = np.asarray(gyro, np.float64)
+        if self.rpy is None:
+            self.rpy = accel_tilt(accel)
+        roll, pitch = self.rpy
+        d_roll = w[0] + math.tan(pitch) * (math.sin(roll) * w[1] + math.cos(roll) * w[2])
+        d_pitch = math.cos(roll) * w[1] - math.sin(roll) * w[2]
+        predicted = self.rpy + dt_s * np.array([d_roll, d_pitch])
+        alpha = self.filter_tau_s / (self.filter_tau_s + dt_s)
+        self.rpy = alpha * predicted + (1.0 - alpha) * accel_tilt(accel)
+        q = np.asarray(joint_angles, np.float64)
+        leg = q[0:6] if support == LEFT else q[6:12]
+        return self.rpy.copy(), w[:2].copy(), foot_tilt(leg, self.rpy)
+
+    def _bin(self, x, edges):
+        return int(np.searchsorted(edges, abs(x), side="left")) if len(edges) else 0
+
+    def act(self, theta_imu, theta_gyro, theta_foot, ws, ps_hip, ps_step):
+        """policy.act: A = (p_aux, θ_target, x_capture), each (sagittal x, lateral y)."""
+        comps = np.stack([theta_imu, theta_gyro, theta_foot], axis=-1)    # (roll/pitch, in)
+        x = comps[::-1] * np.array([1.0, -1.0])[:, None]                  # (channel, in)
+        u = np.zeros((3, 2))
+        for c in range(2):
+            cell = (self._bin(x[c, 0], self.edges["imu"]), self._bin(x[c, 1], self.edges["gyro"]),
+                    self._bin(x[c, 2], self.edges["foot"]), ws if self.use["ws"] else 0,
+                    int(ps_hip[c]) if self.use["ps_hip"] else 0,
+                    int(ps_step) if self.use["ps_step"] else 0)
+            w = {k: v[cell][:, c] for k, v in self.table.items()}          # (controller, in)
+            u[:, c] = f(x[c][None, :], w["deadband"], w["gain"], w["punch"], w["saturation"])
+        u = np.clip(u, -self.limits[:, None], self.limits[:, None])
+        return u[0], u[1], u[2]
+
+    def _swing_leg(self, ws, support, fall_y):
+        pivot = support if ws in (DS1, SS) else (LEFT if fall_y > 0 else RIGHT)
+        return 1 - pivot
+
+    def strategies(self, theta_target, x_capture, hip_q, phase: WalkPhase, dt_s):
+        """recovery.step: the phases and the walk inputs, from A and the measured hips."""
+        fire = (self.hip_phase == IDLE) & (theta_target != 0.0)
+        bend = HIP_SIGN * np.asarray(hip_q, np.float64)
+        reached = np.abs(bend - self.hip_start) >= self.hip_reach * np.abs(self.hip_target)
+        t = (self.hip_time + np.float32(dt_s)).astype(np.float32)
+        going_done = (self.hip_phase == GOING) & (reached | (t >= np.float32(self.hip_timeout_s)))
+        return_done = (self.hip_phase == RETURNING) & (t >= np.float32(self.hip_return_s))
+        self.hip_phase = np.where(fire, GOING, np.where(going_done, RETURNING,
+                                  np.where(return_done, IDLE, self.hip_phase)))
+        self.hip_target = np.where(fire, theta_target, self.hip_target)
+        self.hip_start = np.where(fire, bend, self.hip_start)
+        self.hip_time = np.where(fire | going_done | return_done, np.float32(0.0), t)
+        share = np.where(self.hip_phase == GOING, 1.0, np.where(
+            self.hip_phase == RETURNING, 1.0 - self.hip_time / self.hip_return_s, 0.0))
+        hip_bend = self.hip_target * share
+
+        step_fire = (not self.ps_step) and bool(np.any(x_capture != 0.0))
+        if step_fire:
+            self.swing_leg = self._swing_leg(phase.ws, phase.support, x_capture[1])
+            self.step_target = np.array(x_capture, np.float64)
+        started = self.step_started or (self.ps_step and phase.on_capture_step)
+        finished = self.ps_step and self.step_started and not phase.on_capture_step
+        self.ps_step = (self.ps_step or step_fire) and not finished
+        self.step_started = started and self.ps_step
+        pending = self.ps_step and not self.step_started
+        level = (1.0 if (self.ps_step and self.level_swing) else 0.0) * np.ones(2)
+        return pending, HIP_SIGN * hip_bend, level, hip_bend
+
+    # --- one tick --------------------------------------------------------------------------
+    def step(self, gyro, accel, joint_angles, walk_phase: WalkPhase, dt_s: float | None = None
+             ) -> Output:
+        """One control tick (dt_s defaults to 1 / the export's control rate)."""
+        dt = 1.0 / self.control_hz if dt_s is None else float(dt_s)
+        ws, support = int(walk_phase.ws), int(walk_phase.support)
+        theta_imu, theta_gyro, theta_foot = self.observe(gyro, accel, joint_angles, support, dt)
+        ps_hip = (self.hip_phase == GOING).astype(np.int64)
+        p_aux, theta_target, x_capture = self.act(theta_imu, theta_gyro, theta_foot, ws, ps_hip,
+                                                  self.ps_step)
+        q = np.asarray(joint_angles, np.float64)
+        hip_q = np.array([(q[2] + q[8]) / 2, (q[1] + q[7]) / 2])
+        pending, hip_offset, level, _ = self.strategies(theta_target, x_capture, hip_q,
+                                                        walk_phase, dt)
+        return Output(p_aux, theta_target, x_capture, (self.hip_phase == GOING).astype(np.int64),
+                      bool(self.ps_step), int(self.swing_leg), bool(pending),
+                      self.step_target.copy(), hip_offset, self.swing_kp_scale, level,
+                      theta_imu, theta_gyro, theta_foot)

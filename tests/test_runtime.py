@@ -1,0 +1,170 @@
+"""The NumPy runtime: no JAX import, the same numbers as the JAX controller (random inputs
+and along recorded MJX trials), and exports it must refuse."""
+
+import subprocess
+import sys
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from pushrec_jax import config as config_lib
+from pushrec_jax import env as env_lib
+from pushrec_jax import export, policy, recovery, runtime, sensors, train, trial
+
+LARGE = train.preset_config("gpu").table
+
+
+def _random_table(spec, rng):
+    shp = policy.shape(spec)
+    return policy.TableParams(
+        rng.uniform(0.0, 0.3, shp).astype(np.float32),
+        rng.normal(0.0, 0.3, shp).astype(np.float32),
+        rng.uniform(0.0, 0.05, shp).astype(np.float32),
+        rng.uniform(0.0, 0.2, shp).astype(np.float32))
+
+
+def _controller(robot, tmp_path, cfg, table):
+    return runtime.Controller.load(export.save(tmp_path / "p.npz", cfg, robot, table), robot)
+
+
+def test_runtime_never_imports_jax(robot, tmp_path):
+    cfg = config_lib.Config()
+    path = export.save(tmp_path / "p.npz", cfg, robot, policy.default_table(cfg.table))
+    code = (
+        "import sys, numpy as np\n"
+        "from pushrec_jax.runtime import Controller, WalkPhase\n"
+        f"c = Controller.load({str(path)!r})\n"
+        "o = c.step(np.zeros(3), np.array([0, 0, 9.81]), np.zeros(20), WalkPhase(0, 0, False))\n"
+        "assert o.p_aux.shape == (2,)\n"
+        "assert not [m for m in sys.modules if m == 'jax' or m.startswith('jax.')], 'jax'\n"
+        "print('ok')\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr
+
+
+def test_filter_matches_sensors_update_on_random_readings(robot, tmp_path):
+    cfg = config_lib.Config()
+    ctl = _controller(robot, tmp_path, cfg, policy.default_table(cfg.table))
+    rng = np.random.default_rng(0)
+    leg = jax.tree.map(jnp.asarray, robot.spec.leg)
+    update = jax.jit(lambda s, r, sup, dt: sensors.update(cfg.sensors, leg, s, r, sup, dt))
+    def reading():
+        return sensors.Readings(rng.normal(0, 1.0, 3).astype(np.float32),
+                                (np.array([0, 0, 9.81]) + rng.normal(0, 2.0, 3)).astype(np.float32),
+                                rng.uniform(-0.6, 0.6, 20).astype(np.float32))
+    r0 = reading()
+    state = sensors.init(cfg.sensors, jax.tree.map(jnp.asarray, r0))
+    ctl.reset(accel=r0.accel)
+    for dt in [0.02] * 40 + [1 / 60] * 20:
+        r = reading()
+        support = int(rng.integers(2))
+        state, obs = update(state, jax.tree.map(jnp.asarray, r), support, dt)
+        imu, gyro, foot = ctl.observe(r.gyro, r.accel, r.encoders, support, dt)
+        np.testing.assert_allclose(imu, obs.theta_imu, atol=1e-5)
+        np.testing.assert_allclose(gyro, obs.theta_gyro, atol=1e-6)
+        np.testing.assert_allclose(foot, obs.theta_foot, atol=1e-5)
+
+
+def test_table_lookup_matches_policy_act_on_random_states(robot, tmp_path):
+    cfg = config_lib.Config(table=LARGE)
+    rng = np.random.default_rng(1)
+    table = _random_table(LARGE, rng)
+    ctl = _controller(robot, tmp_path, cfg, table)
+    jtable = jax.tree.map(jnp.asarray, table)
+    act = jax.jit(lambda o, ws, ph, pst: policy.act(LARGE, cfg.recovery, jtable, o, ws, ph, pst))
+    for _ in range(200):
+        th = rng.normal(0, 0.15, (3, 2)) * rng.choice([0.3, 1.0, 8.0], size=(3, 1))
+        ws, ps_hip, ps_step = int(rng.integers(4)), rng.integers(0, 2, 2), int(rng.integers(2))
+        want = act(sensors.Observation(*(jnp.asarray(t, jnp.float32) for t in th)), ws,
+                   jnp.asarray(ps_hip), ps_step)
+        got = ctl.act(*th.astype(np.float32), ws, ps_hip, ps_step)
+        for g, w in zip(got, want):
+            np.testing.assert_allclose(g, w, atol=1e-5)
+
+
+class _Walk(NamedTuple):      # the three fields of the walk state recovery.step reads
+    support: jnp.ndarray
+    overridden: jnp.ndarray
+    active: jnp.ndarray
+
+
+def test_strategies_match_recovery_step_on_random_sequences(robot, tmp_path):
+    cfg = config_lib.Config()
+    ctl = _controller(robot, tmp_path, cfg, policy.default_table(cfg.table))
+    rng = np.random.default_rng(2)
+    step = jax.jit(lambda s, a, q, w, ws: recovery.step(cfg.recovery, s, a, q, w, ws, 0.02))
+    state = recovery.initial_state()
+    hip_q = np.zeros(2)
+    for _ in range(300):
+        sparse = lambda: rng.normal(0, 0.05, 2) * (rng.random(2) < 0.15)  # noqa: E731
+        a = policy.Action(*(jnp.asarray(sparse(), jnp.float32) for _ in range(3)))
+        hip_q = hip_q + rng.normal(0, 0.02, 2)
+        phase = runtime.WalkPhase(int(rng.integers(4)), int(rng.integers(2)),
+                                  bool(rng.random() < 0.4))
+        walk = _Walk(jnp.asarray(phase.support), jnp.asarray(phase.on_capture_step),
+                     jnp.asarray(True))
+        state, inputs = step(state, a, jnp.asarray(hip_q, jnp.float32), walk, phase.ws)
+        pending, hip_offset, level, _ = ctl.strategies(
+            np.asarray(a.theta_target), np.asarray(a.x_capture), hip_q.astype(np.float32),
+            phase, 0.02)
+        assert pending == bool(inputs.step_override)
+        assert ctl.ps_step == bool(state.ps_step) and ctl.swing_leg == int(state.swing_leg)
+        np.testing.assert_array_equal(ctl.hip_phase, np.asarray(state.hip_phase))
+        np.testing.assert_allclose(hip_offset, inputs.hip_offset, atol=1e-5)
+        np.testing.assert_allclose(ctl.step_target, inputs.step_target, atol=1e-6)
+        np.testing.assert_allclose(level, inputs.swing_level)
+
+
+@pytest.fixture(scope="module")
+def recorded(robot):
+    """Two MJX trials with the default table walking in place: pushed from behind and from
+    the side, so every strategy and phase change is on record."""
+    cfg = config_lib.apply_overrides(config_lib.Config(), ["env.walk=inplace"])
+    env = env_lib.PushRecoveryEnv(cfg, robot)
+    table = policy.default_table(cfg.table)
+    run = jax.jit(jax.vmap(lambda j: trial.run(env, table, j, env.push_step())))
+    res, tr = run(jnp.asarray([[1.4, 0.0], [0.0, 1.2]], jnp.float32))
+    start = jax.tree.map(lambda x: np.asarray(x)[0], env.start_states()[1])
+    return cfg, env, table, jax.tree.map(np.asarray, (res, tr)), start
+
+
+def test_runtime_replays_recorded_trials(recorded, robot, tmp_path):
+    cfg, env, table, (res, tr), start = recorded
+    assert res.fired[:, 2].all() and res.fired[:, 0].all()   # the step and ankle both acted
+    ctl = _controller(robot, tmp_path, cfg, table)
+    for k in range(2):
+        ctl.reset()
+        ctl.rpy = np.asarray(start.loop.sensors.rpy, np.float64)   # the trial's filter state
+        for t in range(env.n_ticks - 1):
+            if tr.fallen[k, t]:
+                break
+            phase = runtime.WalkPhase(int(tr.ws[k, t]), int(tr.support[k, t]),
+                                      bool(tr.on_capture_step[k, t]))
+            out = ctl.step(tr.gyro[k, t], tr.accel[k, t], tr.encoders[k, t], phase, env.dt)
+            np.testing.assert_allclose(out.theta_imu, tr.theta_imu[k, t], atol=1e-5)
+            # The controller's answer to tick t is what the trial applied at tick t + 1.
+            np.testing.assert_allclose(out.p_aux, tr.p_aux[k, t + 1], atol=1e-5)
+            np.testing.assert_allclose(out.theta_target, tr.theta_target[k, t + 1], atol=1e-5)
+            np.testing.assert_allclose(out.x_capture, tr.x_capture[k, t + 1], atol=1e-5)
+            np.testing.assert_array_equal(out.ps_hip, tr.ps_hip[k, t + 1])
+            assert out.ps_step == bool(tr.ps_step[k, t + 1])
+
+
+def test_runtime_refuses_corrupt_and_foreign_exports(robot, tmp_path):
+    cfg = config_lib.Config()
+    good = export.save(tmp_path / "good.npz", cfg, robot, policy.default_table(cfg.table))
+    cut = tmp_path / "cut.npz"
+    cut.write_bytes(good.read_bytes()[:300])
+    with pytest.raises(export.ExportError, match="cut.npz: not a readable"):
+        runtime.Controller.load(cut)
+    with np.load(good) as z:
+        arrays = {k: z[k] for k in z.files}
+    arrays["robot_mjcf_sha256"] = np.asarray("f" * 64)
+    other = tmp_path / "other.npz"
+    np.savez(other, **arrays)
+    with pytest.raises(export.ExportError, match="robot_mjcf_sha256"):
+        runtime.Controller.load(other, robot)
