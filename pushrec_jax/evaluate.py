@@ -84,3 +84,121 @@ def _mean_polygon(reg: trial.Region) -> np.ndarray:
     mean = trial.Region(reg.directions_deg, reg.max_impulse_ns.mean(axis=0)[None],
                         reg.area_ns2, reg.survived, reg.fitness)
     return region_polygon(mean)
+
+
+# --- the same trials in MuJoCo C, the high level through the NumPy runtime -----------------
+
+def mujoco_trials(cfg, controller, pushes_ns, phase_ticks=(0,), robot=None, warmup_s=1.0):
+    """Survival of each push in native MuJoCo (`mujoco.mj_step` at `cfg.sim.dt_s`).
+
+    The protocol of the MJX trials: from the standing keyframe, `warmup_s` of the bare walk
+    (standing still, or walking per `cfg.env`) plus `phase_tick` ticks, then a trial of
+    `env.trial_s` with the push at `push.time_s`. Each tick: the robot's readings go through
+    `controller` (a `runtime.Controller`, or None for the bare walk), its output through the
+    JAX walk controller, then `substeps` MuJoCo C steps of the servo law.
+    Returns fell (len(phase_ticks), len(pushes_ns)) bool.
+    """
+    import jax
+    import jax.numpy as jnp
+    import mujoco
+
+    from pushrec_jax import physics, rollout, runtime, sensors, walk
+    from pushrec_jax import robot as robot_lib
+
+    robot = robot or robot_lib.load(dt_s=cfg.sim.dt_s)
+    spec, m = robot.spec, robot.model
+    params = walk.walk_params(cfg.walk, spec)
+    dt = 1.0 / cfg.sim.control_hz
+    substeps = cfg.sim.substeps
+    vx = cfg.env.walk_vx if cfg.env.walk == "forward" else 0.0
+    command = walk.WalkCommand.make(vx, 0.0, 0.0, cfg.env.walk != "stop")
+    walk_tick = jax.jit(lambda w, o, i: walk.walk_step(params, w, command, i, o, dt))
+    sense = jax.jit(lambda s, sd, sup: sensors.update(cfg.sensors, params.leg, s,
+                                                      sensors.read(spec, sd), sup, dt))
+    start = jax.jit(lambda sd: rollout.start_loop(robot, cfg, params, rollout._SensorData(sd)))
+    zero = walk.WalkInputs.zero()
+    n_ticks = int(round(cfg.env.trial_s / dt))
+    push_step = int(round(cfg.push.time_s / cfg.sim.dt_s))
+    warm = int(round(warmup_s / dt))
+    torso = spec.torso_body_id
+    tilt_max = np.radians(cfg.env.fall_tilt_deg)
+    low = cfg.env.fall_height * spec.torso_height_m
+
+    def inputs_from(out):
+        return zero._replace(
+            p_aux=jnp.asarray(out.p_aux, jnp.float32),
+            step_override=jnp.asarray(out.step_override),
+            step_target=jnp.asarray(out.step_target, jnp.float32),
+            swing_leg=jnp.asarray(out.swing_leg, jnp.int32),
+            swing_kp_scale=jnp.asarray(out.swing_kp_scale, jnp.float32),
+            hip_offset=jnp.asarray(out.hip_offset, jnp.float32),
+            swing_level=jnp.asarray(out.swing_level, jnp.float32),
+            arm_offset=jnp.asarray(out.hip_offset * runtime.HIP_SIGN if controller is not None
+                                   and controller.hip_arms else np.zeros(2), jnp.float32))
+
+    def warmed(ticks):
+        d = mujoco.MjData(m)
+        d.qpos[:] = spec.qpos_stand
+        mujoco.mj_forward(m, d)
+        loop = start(d.sensordata.copy())
+        w, s, obs = loop.walk, loop.sensors, loop.obs
+        ws = jnp.asarray(walk.STOP)
+        for _ in range(ticks):
+            w, out = walk_tick(w, obs, zero)
+            ws = out.ws
+            q_t, kp = np.asarray(out.q_target, np.float64), np.asarray(out.kp_scale, np.float64)
+            for _ in range(substeps):
+                physics.mj_step(m, spec, d, q_t, kp)
+            s, obs = sense(s, d.sensordata.copy(), w.support)
+        return d, w, s, obs, ws
+
+    fell = np.zeros((len(phase_ticks), len(pushes_ns)), bool)
+    for a, ph in enumerate(phase_ticks):
+        d0, w0, s0, obs0, ws0 = warmed(warm + int(ph) + 1)   # as env._make_starts
+        for b, push in enumerate(np.asarray(pushes_ns, np.float64)):
+            d = mujoco.MjData(m)
+            d.qpos[:], d.qvel[:], d.act[:] = d0.qpos, d0.qvel, d0.act
+            d.time = 0.0
+            mujoco.mj_forward(m, d)
+            w, s, obs, ws = w0, s0, obs0, ws0
+            inputs = zero
+            if controller is not None:
+                controller.reset()
+                controller.rpy = np.asarray(s0.rpy, np.float64)
+            step_i = 0
+            for _ in range(n_ticks):
+                w, out = walk_tick(w, obs, inputs)
+                q_t, kp = np.asarray(out.q_target, np.float64), np.asarray(out.kp_scale,
+                                                                              np.float64)
+                for _ in range(substeps):
+                    physics.mj_step(m, spec, d, q_t, kp, push if step_i == push_step else None)
+                    step_i += 1
+                s, obs = sense(s, d.sensordata.copy(), w.support)
+                rot = d.xmat[torso].reshape(3, 3)
+                if (not np.all(np.isfinite(d.qpos)) or np.arccos(np.clip(rot[2, 2], -1, 1))
+                        > tilt_max or d.xpos[torso, 2] < low):
+                    fell[a, b] = True
+                    break
+                if controller is not None:
+                    sd = d.sensordata
+                    r = controller.step(sd[spec.gyro_adr:spec.gyro_adr + 3],
+                                        sd[spec.accel_adr:spec.accel_adr + 3],
+                                        sd[spec.encoder_adr],
+                                        runtime.WalkPhase(int(out.ws), int(w.support),
+                                                          bool(w.overridden & w.active)), dt)
+                    inputs = inputs_from(r)
+    return fell
+
+
+def mujoco_region(cfg, controller, grid: trial.Grid, robot=None) -> trial.Region:
+    """`trial.stability_region`'s sweep with MuJoCo C physics (see `mujoco_trials`)."""
+    d = np.radians(np.asarray(grid.directions_deg))
+    mags = np.asarray(grid.magnitudes_ns)
+    pushes = np.stack([np.outer(np.cos(d), mags), np.outer(np.sin(d), mags)], -1).reshape(-1, 2)
+    fell = mujoco_trials(cfg, controller, pushes, grid.phases, robot)
+    shape = (len(grid.phases), len(grid.directions_deg), len(mags))
+    survived = ~fell.reshape(shape)
+    r = trial.largest_survived(mags, survived)
+    return trial.Region(np.asarray(grid.directions_deg), r,
+                        trial.region_area(grid.directions_deg, r), survived,
+                        np.zeros(shape))

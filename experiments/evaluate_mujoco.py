@@ -1,0 +1,107 @@
+"""Validate an exported table outside MJX: the stability region in native MuJoCo C.
+
+    python experiments/evaluate_mujoco.py runs/quick/params.npz --json
+    python experiments/evaluate_mujoco.py runs/gpu/params.npz --walk forward --phases 4 --json
+
+The same push trials as training, twice: in MJX at the training time step (the high level
+in JAX), and in MuJoCo C (`mujoco.mj_step`) at a finer step (`--dt`, default 0.0005 s) with
+the high level run by the NumPy runtime the robot uses (`pushrec_jax.runtime`). Prints
+`area_ns2_mjx`, `area_ns2_mujoco` and `retained` (their ratio), and the largest impulse per
+direction in each engine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import time
+
+
+def parse(argv):
+    from pushrec_jax import config as config_lib
+    from pushrec_jax import export
+    from pushrec_jax.config import ConfigError
+
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("params", metavar="PATH.npz", help="a table exported by train_es.py")
+    p.add_argument("--walk", choices=("stop", "inplace", "forward"), default=None,
+                   help="default: the walk the table was trained on")
+    p.add_argument("--dt", type=float, default=0.0005, help="MuJoCo C time step, s")
+    p.add_argument("--directions", type=int, default=16)
+    p.add_argument("--max-ns", type=float, default=3.0)
+    p.add_argument("--magnitudes", type=int, default=15)
+    p.add_argument("--phases", type=int, default=4, help="walk phases when walking")
+    p.add_argument("--json", action="store_true")
+    args = p.parse_args(argv)
+    try:
+        ex = export.load(args.params)
+        cfg = config_lib.from_dict(config_lib.Config, ex.config)
+        if args.walk:
+            cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, walk=args.walk))
+        if not (args.dt > 0):
+            raise ConfigError(f"--dt must be positive, got {args.dt}")
+        if args.directions < 3 or args.magnitudes < 1 or not args.max_ns > 0:
+            raise ConfigError("need --directions >= 3, --magnitudes >= 1, --max-ns > 0")
+        fine = dataclasses.replace(cfg, sim=dataclasses.replace(cfg.sim, dt_s=args.dt))
+        fine.validate()
+        cfg.validate()
+    except (ConfigError, export.ExportError) as err:
+        p.exit(2, f"evaluate_mujoco: {err}\n")
+    return args, ex, cfg, fine
+
+
+def main(argv=None) -> int:
+    args, ex, cfg, fine = parse(sys.argv[1:] if argv is None else argv)
+    from pushrec_jax.jaxsetup import enable_compilation_cache
+
+    enable_compilation_cache()
+    import jax
+    import numpy as np
+
+    from pushrec_jax import env as env_lib
+    from pushrec_jax import evaluate, export, runtime, trial
+    from pushrec_jax import robot as robot_lib
+
+    t0 = time.perf_counter()
+    env = env_lib.PushRecoveryEnv(cfg)
+    n_phases = jax.tree.leaves(env.start_states())[0].shape[0]
+    k = min(args.phases, n_phases) if cfg.env.walk != "stop" else 1
+    phases = tuple(int(x) for x in np.linspace(0, n_phases, k, endpoint=False).astype(int))
+    grid = trial.Grid.make(args.directions, args.max_ns, args.magnitudes, phases)
+    table = export.table_params(ex)
+    mjx_region = trial.stability_region(env, jax.tree.map(lambda x: x[None], table), grid)[0]
+    t_mjx = time.perf_counter() - t0
+    robot = robot_lib.load(dt_s=args.dt)
+    ctl = runtime.Controller.load(args.params, robot)
+    t1 = time.perf_counter()
+    mj_region = evaluate.mujoco_region(fine, ctl, grid, robot)
+    t_mj = time.perf_counter() - t1
+    a_mjx, a_mj = float(mjx_region.area_ns2.mean()), float(mj_region.area_ns2.mean())
+    report = {
+        "params": args.params,
+        "walk": cfg.env.walk,
+        "dt_mjx_s": cfg.sim.dt_s,
+        "dt_mujoco_s": args.dt,
+        "area_ns2_mjx": round(a_mjx, 4),
+        "area_ns2_mujoco": round(a_mj, 4),
+        "retained": round(a_mj / a_mjx, 4) if a_mjx > 0 else None,
+        "directions_deg": list(grid.directions_deg),
+        "phases": list(grid.phases),
+        "max_impulse_ns_mjx": [round(float(x), 3) for x in mjx_region.max_impulse_ns.min(0)],
+        "max_impulse_ns_mujoco": [round(float(x), 3) for x in mj_region.max_impulse_ns.min(0)],
+        "trials_per_engine": int(mj_region.survived.size),
+        "wall_s_mjx": round(t_mjx, 2),
+        "wall_s_mujoco": round(t_mj, 2),
+    }
+    if args.json:
+        print(json.dumps(report))
+    else:
+        print(f"area MJX {a_mjx:.3f} N^2 s^2, MuJoCo C {a_mj:.3f} N^2 s^2, retained "
+              f"{report['retained']}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

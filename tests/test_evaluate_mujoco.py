@@ -1,0 +1,39 @@
+"""evaluate_mujoco.py on a tiny grid: MJX and MuJoCo C (the runtime driving the high level)
+agree that small pushes are survived and huge ones are not; bad input exits 2."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+from pushrec_jax import config as config_lib
+from pushrec_jax import export, policy
+
+SCRIPT = Path(__file__).resolve().parent.parent / "experiments" / "evaluate_mujoco.py"
+
+
+def _run(*args):
+    return subprocess.run([sys.executable, str(SCRIPT), *args], capture_output=True, text=True,
+                          timeout=900)
+
+
+def test_tiny_grid_in_both_engines(robot, tmp_path):
+    cfg = config_lib.Config()
+    path = export.save(tmp_path / "params.npz", cfg, robot, policy.default_table(cfg.table))
+    # 4 directions x (0.4, 4.0 N s): the first is survived everywhere, the second nowhere.
+    out = _run(str(path), "--directions", "4", "--magnitudes", "1", "--max-ns", "0.4", "--json")
+    assert out.returncode == 0, out.stderr[-2000:]
+    small = json.loads(out.stdout)
+    assert small["max_impulse_ns_mjx"] == [0.4] * 4 == small["max_impulse_ns_mujoco"]
+    assert small["retained"] == 1.0 and small["dt_mujoco_s"] == 0.0005
+    out = _run(str(path), "--directions", "4", "--magnitudes", "1", "--max-ns", "4.0", "--json")
+    big = json.loads(out.stdout)
+    assert big["area_ns2_mujoco"] == 0.0 == big["area_ns2_mjx"] and big["retained"] is None
+
+
+def test_bad_input_exits_2(tmp_path):
+    bad = tmp_path / "bad.npz"
+    bad.write_bytes(b"not an npz")
+    out = _run(str(bad))
+    assert out.returncode == 2 and "bad.npz" in out.stderr
+    assert out.stderr.strip().count("\n") == 0
