@@ -160,7 +160,7 @@ def mujoco_trials(cfg, controller, pushes_ns, phase_ticks=(0,), robot=None, warm
             d.qpos[:], d.qvel[:], d.act[:] = d0.qpos, d0.qvel, d0.act
             d.time = 0.0
             mujoco.mj_forward(m, d)
-            w, s, obs, ws = w0, s0, obs0, ws0
+            w, s, obs = w0, s0, obs0
             inputs = zero
             if controller is not None:
                 controller.reset()

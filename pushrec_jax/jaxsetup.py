@@ -1,4 +1,4 @@
-"""Process-wide JAX settings: the persistent compilation cache and a CPU thread-pool guard.
+"""Process-wide JAX settings: the persistent compilation cache and two XLA CPU guards.
 
 MJX programs take tens of seconds to compile on a CPU; with the cache a second run of the
 same shapes loads them from disk. The directory is $JAX_COMPILATION_CACHE_DIR or

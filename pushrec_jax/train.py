@@ -20,7 +20,6 @@ trials per episode on one accelerator).
 from __future__ import annotations
 
 import csv
-import dataclasses
 import json
 import os
 import time
@@ -325,6 +324,3 @@ def finish(run: RunResult, out: str | os.PathLike, seed: int, figure: bool = Tru
     os.replace(tmp, out / "summary.json")
     return summary
 
-
-def replace_episodes(cfg: Config, episodes: int) -> Config:
-    return dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, episodes=episodes))
