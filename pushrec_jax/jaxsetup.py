@@ -11,7 +11,7 @@ wait sometimes never ends: the process sits at 0 % CPU for good (seen here in `g
 `lapack_spotrf_ffi` -> `ParallelBatchMap` -> `BlockingCounter::Wait`, every worker idle;
 1 hang in 2 fresh-compile runs of the Brax env test). `unbatch_lapack_on_cpu` lowers
 batched calls on the CPU to a `lax.map` of one-matrix LAPACK calls instead: no batch to
-split, no wait (0 hangs in 5 runs), and 17 % slower trials (13.0 vs 15.2 trials/s, batch 32)
+split, no wait (0 hangs in 5 cold runs of that test), and 17 % slower trials (13.0 vs 15.2 trials/s, batch 32)
 where XLA's own HLO Cholesky was 4.7x slower. GPUs are untouched. `robot.mjx()`, the one
 door to MJX, applies it.
 `guard_cpu_thread_pool` also turns off multithreaded Eigen (upstream reports of vmapped
