@@ -211,6 +211,29 @@ class EnvConfig:
 
 
 @dataclasses.dataclass(frozen=True)
+class RandomizeConfig:
+    """Domain randomisation of each trial's physics (drawn per push, shared by candidates).
+
+    Sensor noise and latency are `sensors.*`, the control rate `sim.control_hz`.
+    """
+
+    enabled: bool = False
+    mass_frac: float = 0.10                   # link masses (and inertias) x U[1 -/+ frac]
+    friction: tuple[float, ...] = (0.5, 1.2)  # foot-floor sliding friction, uniform
+    kp_frac: float = 0.15                     # servo P gain per joint x U[1 -/+ frac]
+
+    def validate(self) -> None:
+        for n in ("mass_frac", "kp_frac"):
+            v = getattr(self, n)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and 0 <= v < 1):
+                raise ConfigError(f"randomize.{n} must be in [0, 1), got {v!r}")
+        f = self.friction
+        if len(f) != 2 or not all(math.isfinite(x) and x > 0 for x in f) or f[0] > f[1]:
+            raise ConfigError(f"randomize.friction must be [low, high] with 0 < low <= high, "
+                              f"got {f!r}")
+
+
+@dataclasses.dataclass(frozen=True)
 class ESConfig:
     """The optimiser of the table (es.py): its structure is static, its numbers traced."""
 
@@ -286,6 +309,7 @@ class Config:
     recovery: RecoveryConfig = RecoveryConfig()
     push: PushConfig = PushConfig()
     env: EnvConfig = EnvConfig()
+    randomize: RandomizeConfig = RandomizeConfig()
     es: ESConfig = ESConfig()
     train: TrainConfig = TrainConfig()
 

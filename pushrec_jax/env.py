@@ -46,6 +46,7 @@ class EnvCarry(NamedTuple):
     impulse: jnp.ndarray          # (2,) N*s
     fallen: jnp.ndarray           # bool
     key: jnp.ndarray
+    variation: physics.Variation  # this trial's masses, friction, P gains (randomize.*)
 
 
 def observation(carry: EnvCarry) -> jnp.ndarray:
@@ -103,14 +104,15 @@ class PushRecoveryEnv(Env):
         """A trial with the configured push: `push.impulse_ns` toward `push.direction_deg`,
         or with `push.random` a draw of |J| in [0, impulse_ns] in any direction."""
         push = self.cfg.push
-        rng, k_mag, k_dir = jax.random.split(rng, 3)
+        rng, k_mag, k_dir, k_var = jax.random.split(rng, 4)
         if push.random:
             mag = push.impulse_ns * jax.random.uniform(k_mag)
             a = 2 * jnp.pi * jax.random.uniform(k_dir)
         else:
             mag, a = push.impulse_ns, jnp.deg2rad(push.direction_deg)
         impulse = (mag * jnp.stack([jnp.cos(a), jnp.sin(a)])).astype(jnp.float32)
-        return self.reset_with(rng, impulse, jnp.asarray(self.push_step(), jnp.int32))
+        return self.reset_with(rng, impulse, jnp.asarray(self.push_step(), jnp.int32),
+                               variation=self.draw_variation(k_var))
 
     def step(self, state: State, action) -> State:
         carry, reward = self.tick(state.pipeline_state, scale_action(self.cfg, action))
@@ -129,12 +131,23 @@ class PushRecoveryEnv(Env):
         """The reset states: standing, or one per control tick over one walk step."""
         return self._starts
 
-    def reset_with(self, rng, impulse_ns, push_step, phase_index=0) -> State:
-        """A trial from start state `phase_index` with a given push (traced numbers)."""
+    def draw_variation(self, key) -> physics.Variation:
+        """This trial's physics: drawn from `randomize.*` when enabled, else nominal."""
+        if self.cfg.randomize.enabled:
+            return physics.draw_variation(self.robot, self.cfg.randomize, key)
+        return physics.nominal_variation(self.robot)
+
+    def reset_with(self, rng, impulse_ns, push_step, phase_index=0, variation=None) -> State:
+        """A trial from start state `phase_index` with a given push (traced numbers).
+
+        The start states were settled with the nominal model: a randomised trial settles
+        into its own masses and gains during the `push.time_s` before the push."""
         data, start = jax.tree.map(lambda x: jnp.asarray(x)[phase_index], self.start_states())
+        variation = physics.nominal_variation(self.robot) if variation is None else variation
         carry = EnvCarry(data, start.loop, recovery.initial_state(), start.walk_ws,
                          jnp.asarray(0, jnp.int32), jnp.asarray(push_step, jnp.int32),
-                         jnp.asarray(impulse_ns, jnp.float32), jnp.asarray(False), rng)
+                         jnp.asarray(impulse_ns, jnp.float32), jnp.asarray(False), rng,
+                         variation)
         zero = jnp.zeros((), jnp.float32)
         return State(carry, observation(carry), zero, zero, {"fell": zero, "R": zero}, {})
 
@@ -146,9 +159,11 @@ class PushRecoveryEnv(Env):
         rstate, inputs = recovery.step(self.cfg.recovery, carry.recovery, action, hip_q,
                                        loop.walk, carry.ws, self.dt)
         key, sub = jax.random.split(carry.key)
+        # Nominal trials skip the model edit altogether (the same program as before).
+        variation = carry.variation if self.cfg.randomize.enabled else None
         data, new_loop, out = self._tick(self.params, carry.data, loop, self.command, inputs,
                                          sub, carry.push_step, carry.impulse,
-                                         carry.tick * self.substeps)
+                                         carry.tick * self.substeps, variation)
         ok = (jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel))
               & jnp.all(jnp.isfinite(new_loop.obs.theta_imu)))
         # NaN guard: a non-finite step is dropped (the last finite state is kept) and ends
@@ -164,7 +179,7 @@ class PushRecoveryEnv(Env):
         r = jnp.sum(o.theta_gyro**2) + self.g_over_z0 * jnp.sum(o.theta_imu**2)
         reward = jnp.where(ok, -r, 0.0)
         new = EnvCarry(data, new_loop, rstate, out.ws, carry.tick + 1, carry.push_step,
-                       carry.impulse, fell, key)
+                       carry.impulse, fell, key, carry.variation)
         return new, reward
 
     # --- the start states -----------------------------------------------------------------

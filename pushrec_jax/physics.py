@@ -13,6 +13,9 @@ of mass (`xfrc_applied`, which MuJoCo applies at the body's CoM) for exactly one
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
+import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
@@ -40,6 +43,43 @@ def mjx_step(mjx_model, spec: RobotSpec, data, q_target, kp_scale, impulse_ns=(0
         servo_torque(spec, q, q_target, kp_scale))
     xfrc = push_xfrc(spec, mjx_model.nbody, impulse_ns, mjx_model.opt.timestep)
     return robot_lib.mjx().step(mjx_model, data.replace(ctrl=ctrl, xfrc_applied=xfrc))
+
+
+class Variation(NamedTuple):
+    """One trial's randomised physics (domain randomisation), applied to the MJX model."""
+
+    mass_scale: jnp.ndarray   # (nbody,) link masses and inertias are multiplied by this
+    friction: jnp.ndarray     # () sliding friction of the feet and the floor (their max acts)
+    kp_scale: jnp.ndarray     # (20,) servo P gain multiplier, role order
+
+
+def nominal_variation(robot) -> Variation:
+    """The model as written: the identity variation."""
+    m, spec = robot.model, robot.spec
+    return Variation(jnp.ones(m.nbody, jnp.float32),
+                     jnp.asarray(m.geom_friction[spec.foot_geom_ids[0], 0], jnp.float32),
+                     jnp.ones(spec.n_joints, jnp.float32))
+
+
+def draw_variation(robot, cfg, key) -> Variation:
+    """A variation from `RandomizeConfig` `cfg` (the world body keeps its zero mass)."""
+    km, kf, kk = jax.random.split(key, 3)
+    m, spec = robot.model, robot.spec
+    mass = 1.0 + cfg.mass_frac * jax.random.uniform(km, (m.nbody,), minval=-1.0, maxval=1.0)
+    return Variation(mass.astype(jnp.float32),
+                     jax.random.uniform(kf, (), minval=cfg.friction[0], maxval=cfg.friction[1]),
+                     (1.0 + cfg.kp_frac * jax.random.uniform(kk, (spec.n_joints,), minval=-1.0,
+                                                             maxval=1.0)).astype(jnp.float32))
+
+
+def vary_model(mjx_model, spec: RobotSpec, var: Variation):
+    """The MJX model with `var` applied (traced numbers: vmap over variations)."""
+    floor_and_feet = jnp.concatenate([jnp.asarray(spec.floor_geom_ids),
+                                      jnp.asarray(spec.foot_geom_ids)])
+    return mjx_model.replace(
+        body_mass=mjx_model.body_mass * var.mass_scale,
+        body_inertia=mjx_model.body_inertia * var.mass_scale[:, None],
+        geom_friction=mjx_model.geom_friction.at[floor_and_feet, 0].set(var.friction))
 
 
 def mj_step(model: mujoco.MjModel, spec: RobotSpec, data: mujoco.MjData, q_target,

@@ -116,6 +116,7 @@ class RobotSpec:
     sole_site_ids: np.ndarray  # (2,)
     foot_geom_ids: np.ndarray  # (2,)
     foot_body_ids: np.ndarray  # (2,) bodies of the foot geoms
+    floor_geom_ids: np.ndarray  # (k,) the planes the feet stand on
     leg: LegGeometry
     foot_size_m: np.ndarray    # (2,) length, width of the foot geom
     foot_center_m: np.ndarray  # (2,) foot geom centre relative to the sole site, x, y
@@ -275,6 +276,7 @@ def build_spec(model: mujoco.MjModel, desc: RobotDescription = DARWIN_HP) -> Rob
         sole_site_ids=soles,
         foot_geom_ids=feet,
         foot_body_ids=model.geom_bodyid[feet].copy(),
+        floor_geom_ids=np.flatnonzero(model.geom_type == mujoco.mjtGeom.mjGEOM_PLANE),
         leg=_leg_geometry(model, desc),
         foot_size_m=2 * foot_box[:2],
         foot_center_m=foot_center,

@@ -78,20 +78,26 @@ def start_loop(robot: Robot, cfg: Config, params, data) -> Loop:
 def make_tick(robot: Robot, cfg: Config):
     """One control tick on MJX: walk (from the latest observation) -> substeps -> sensors.
 
-    tick(params, data, loop, command, inputs, key, push_step, impulse_ns, step0)
-      -> (data, loop, WalkOutput)
+    tick(params, data, loop, command, inputs, key, push_step, impulse_ns, step0,
+         variation=None) -> (data, loop, WalkOutput)
     The impulse lands in the physics step whose global index `step0 + i` equals `push_step`.
+    `variation` (`physics.Variation`) randomises this tick's masses, friction and P gains.
     """
-    spec, model, sim = robot.spec, robot.mjx_model, cfg.sim
+    spec, nominal, sim = robot.spec, robot.mjx_model, cfg.sim
     dt_control = 1.0 / sim.control_hz
     noisy = _noisy(cfg)
 
-    def tick(params, data, loop: Loop, command, inputs, key, push_step, impulse_ns, step0):
+    def tick(params, data, loop: Loop, command, inputs, key, push_step, impulse_ns, step0,
+             variation=None):
         wstate, out = walk.walk_step(params, loop.walk, command, inputs, loop.obs, dt_control)
+        model, kp = nominal, out.kp_scale
+        if variation is not None:
+            model = physics.vary_model(nominal, spec, variation)
+            kp = kp * variation.kp_scale
 
         def one(d, i):
             imp = jnp.where(step0 + i == push_step, impulse_ns, 0.0)
-            return physics.mjx_step(model, spec, d, out.q_target, out.kp_scale, imp), None
+            return physics.mjx_step(model, spec, d, out.q_target, kp, imp), None
 
         data = jax.lax.scan(one, data, jnp.arange(sim.substeps))[0]
         reading = sensors.read(spec, data.sensordata)

@@ -56,11 +56,14 @@ class TrialTrace(NamedTuple):
 
 
 def run(env: PushRecoveryEnv, params: policy.TableParams, impulse_ns, push_step,
-        phase_index=0, key=None) -> tuple[TrialResult, TrialTrace]:
-    """One trial (traceable: vmap it over params and pushes)."""
+        phase_index=0, key=None, variation=None) -> tuple[TrialResult, TrialTrace]:
+    """One trial (traceable: vmap it over params and pushes). With `randomize.enabled` and
+    no `variation` given, the trial's physics is drawn from `key`."""
     cfg = env.cfg
     key = jax.random.PRNGKey(0) if key is None else key
-    state = env.reset_with(key, impulse_ns, push_step, phase_index)
+    if variation is None:
+        variation = env.draw_variation(jax.random.fold_in(key, 1))
+    state = env.reset_with(key, impulse_ns, push_step, phase_index, variation)
     params = policy.project(params)
     torso = env.spec.torso_body_id
 
@@ -117,7 +120,9 @@ def draw_pushes(env: PushRecoveryEnv, key, n: int, impulse_min_ns, impulse_max_n
 def evaluate(env: PushRecoveryEnv, params_batch: policy.TableParams,
              pushes: Pushes) -> TrialResult:
     """Every candidate (leading axis C of `params_batch`) against every push (axis P):
-    a TrialResult of (C, P) arrays. Traceable; jit it once per (C, P)."""
+    a TrialResult of (C, P) arrays. Traceable; jit it once per (C, P). With
+    `randomize.enabled` each push also carries its own physics, drawn from its key, so the
+    candidates share it too."""
     def one(params, impulse, push_step, phase, key):
         return run(env, params, impulse, push_step, phase, key)[0]
 
