@@ -7,7 +7,7 @@ The same push trials as training, twice: in MJX at the training time step (the h
 in JAX), and in MuJoCo C (`mujoco.mj_step`) at a finer step (`--dt`, default 0.0005 s) with
 the high level run by the NumPy runtime the robot uses (`pushrec_jax.runtime`). Prints
 `area_ns2_mjx`, `area_ns2_mujoco` and `retained` (their ratio), and the largest impulse per
-direction in each engine.
+direction in each engine. Both engines use the nominal model (no domain randomisation).
 """
 
 from __future__ import annotations
@@ -40,6 +40,10 @@ def parse(argv):
         cfg = config_lib.from_dict(config_lib.Config, ex.config)
         if args.walk:
             cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, walk=args.walk))
+        # Both engines run the model as written: the comparison is of engines, not of draws
+        # (a table trained with randomize.enabled is still evaluated nominally here).
+        cfg = dataclasses.replace(cfg, randomize=dataclasses.replace(cfg.randomize,
+                                                                     enabled=False))
         if not (args.dt > 0):
             raise ConfigError(f"--dt must be positive, got {args.dt}")
         if args.directions < 3 or args.magnitudes < 1 or not args.max_ns > 0:
