@@ -62,7 +62,6 @@ def main(argv=None) -> int:
 
     enable_compilation_cache()
     import jax
-    import numpy as np
 
     from pushrec_jax import env as env_lib
     from pushrec_jax import evaluate, export, runtime, trial
@@ -70,10 +69,7 @@ def main(argv=None) -> int:
 
     t0 = time.perf_counter()
     env = env_lib.PushRecoveryEnv(cfg)
-    n_phases = jax.tree.leaves(env.start_states())[0].shape[0]
-    k = min(args.phases, n_phases) if cfg.env.walk != "stop" else 1
-    phases = tuple(int(x) for x in np.linspace(0, n_phases, k, endpoint=False).astype(int))
-    grid = trial.Grid.make(args.directions, args.max_ns, args.magnitudes, phases)
+    grid = trial.Grid.for_env(env, args.directions, args.max_ns, args.magnitudes, args.phases)
     table = export.table_params(ex)
     mjx_region = trial.stability_region(env, jax.tree.map(lambda x: x[None], table), grid)[0]
     t_mjx = time.perf_counter() - t0

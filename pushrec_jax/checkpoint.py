@@ -14,11 +14,12 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 import zipfile
 from pathlib import Path
 
 import numpy as np
+
+from pushrec_jax import export
 
 
 class CheckpointError(ValueError):
@@ -35,19 +36,7 @@ def save(path: str | os.PathLike, state, episode: int, config_json: str) -> Path
     for k, a in arrays.items():
         if a.dtype.kind == "f" and np.any(np.isnan(a)):   # +-inf bounds are legitimate
             raise CheckpointError(f"checkpoint: refusing to save NaN in {k}")
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, **arrays)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    return export.write_npz_atomic(path, arrays)
 
 
 def check_config(path: str | os.PathLike, config_json: str) -> None:

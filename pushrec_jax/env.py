@@ -127,6 +127,11 @@ class PushRecoveryEnv(Env):
         t = self.cfg.push.time_s if time_s is None else time_s
         return int(round(t / self.cfg.sim.dt_s))
 
+    @property
+    def n_start_states(self) -> int:
+        """Start states to choose from: 1 standing, one per control tick of a walk step."""
+        return int(jax.tree.leaves(self._starts)[0].shape[0])
+
     def start_states(self):
         """The reset states: standing, or one per control tick over one walk step."""
         return self._starts

@@ -138,9 +138,9 @@ def robot_mjcf(robot) -> Path:
     return Path(robot.spec.description.mjcf)
 
 
-def save(path: str | os.PathLike, cfg, robot, table) -> Path:
-    """Write the export atomically: a temporary file in the same folder, then a rename."""
-    arrays = to_arrays(cfg, robot, table)
+def write_npz_atomic(path: str | os.PathLike, arrays: dict) -> Path:
+    """`np.savez` through a temporary file in the same folder, flushed, then renamed over
+    `path`: a crash mid-write leaves any previous file intact."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
@@ -154,6 +154,11 @@ def save(path: str | os.PathLike, cfg, robot, table) -> Path:
         Path(tmp).unlink(missing_ok=True)
         raise
     return path
+
+
+def save(path: str | os.PathLike, cfg, robot, table) -> Path:
+    """Write the export atomically (`write_npz_atomic`)."""
+    return write_npz_atomic(path, to_arrays(cfg, robot, table))
 
 
 _SCALARS = {

@@ -262,10 +262,8 @@ def train(cfg: Config, out: str | os.PathLike, seed: int = 0, resume: bool = Fal
 def region_grid(cfg: Config, env: PushRecoveryEnv) -> trial.Grid:
     """The final evaluation's grid: standing, or `train.region_phases` phases of a step."""
     t = cfg.train
-    n_phases = jax.tree.leaves(env.start_states())[0].shape[0]
-    k = min(t.region_phases, n_phases) if cfg.env.walk != "stop" else 1
-    phases = tuple(int(p) for p in np.linspace(0, n_phases, k, endpoint=False).astype(int))
-    return trial.Grid.make(t.region_directions, t.region_max_ns, t.region_magnitudes, phases)
+    return trial.Grid.for_env(env, t.region_directions, t.region_max_ns, t.region_magnitudes,
+                              t.region_phases)
 
 
 def finish(run: RunResult, out: str | os.PathLike, seed: int, figure: bool = True) -> dict:

@@ -110,10 +110,9 @@ def draw_pushes(env: PushRecoveryEnv, key, n: int, impulse_min_ns, impulse_max_n
     k_mag, k_dir, k_phase, k_noise = jax.random.split(key, 4)
     mag = jax.random.uniform(k_mag, (n,), minval=impulse_min_ns, maxval=impulse_max_ns)
     a = jax.random.uniform(k_dir, (n,), maxval=2 * jnp.pi)
-    n_phases = jax.tree.leaves(env.start_states())[0].shape[0]
     return Pushes(jnp.stack([mag * jnp.cos(a), mag * jnp.sin(a)], -1).astype(jnp.float32),
                   jnp.full((n,), env.push_step(), jnp.int32),
-                  jax.random.randint(k_phase, (n,), 0, n_phases),
+                  jax.random.randint(k_phase, (n,), 0, env.n_start_states),
                   jax.random.split(k_noise, n))
 
 
@@ -148,6 +147,17 @@ class Grid(NamedTuple):
                     tuple(float(m) for m in np.linspace(max_ns / n_magnitudes, max_ns,
                                                         n_magnitudes)),
                     tuple(int(p) for p in phases))
+
+
+    @staticmethod
+    def for_env(env: PushRecoveryEnv, n_directions: int = 16, max_ns: float = 3.0,
+                n_magnitudes: int = 15, n_phases: int = 4) -> "Grid":
+        """`make` with the walk phases spread evenly over `env`'s start states (standing:
+        the one)."""
+        n = env.n_start_states
+        k = min(n_phases, n) if env.cfg.env.walk != "stop" else 1
+        phases = np.linspace(0, n, k, endpoint=False).astype(int)
+        return Grid.make(n_directions, max_ns, n_magnitudes, phases)
 
 
 class Region(NamedTuple):
