@@ -24,8 +24,10 @@ $(STAMP): pyproject.toml
 train: $(STAMP)
 	$(PY) experiments/train_es.py --preset quick --out runs/quick
 
+# Two workers (pytest-xdist): XLA runs each process on one core here, and the suite is mostly
+# MJX compiles. The notebooks go first (tests/conftest.py), one test at a time per worker.
 test: $(STAMP)
-	$(PY) -m pytest -q tests
+	$(PY) -m pytest -q -n 2 --dist loadgroup tests
 
 clean:
 	rm -rf $(VENV) .cache

@@ -47,47 +47,6 @@ def parse_args(argv):
     return args, cfg
 
 
-def plot(trace, dt, spec, path, title):
-    """ZMP reference, CoM and footsteps in the floor plane, and both against time.
-
-    The CoM is drawn in the walk frame: shifted by its standing offset from the body point.
-    """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from pushrec_jax import walk
-
-    t = np.arange(len(trace.ws)) * dt
-    com = trace.com[:, :2] - (trace.com[0, :2] - trace.body_ref[0, :2])
-    zmp = trace.zmp_ref
-    length, width = spec.foot_size_m
-    ahead = spec.foot_center_m[0]
-    fig, axes = plt.subplots(1, 3, figsize=(14, 4.2), gridspec_kw={"width_ratios": [1.6, 1, 1]})
-    ax = axes[0]
-    for side, colour in ((walk.LEFT, "tab:blue"), (walk.RIGHT, "tab:red")):
-        landed = trace.feet_ref[(trace.ws == walk.DS2) | (trace.ws == walk.STOP), side]
-        spots = np.unique(np.round(landed[:, :2], 4), axis=0)
-        for x, y in spots:
-            ax.add_patch(plt.Rectangle((x - length / 2 + ahead, y - width / 2), length, width,
-                                       fill=False, ec=colour, lw=1))
-        ax.plot([], [], color=colour, label=f"{'left' if side == 0 else 'right'} footsteps")
-    ax.plot(zmp[:, 0], zmp[:, 1], "k-", lw=1, label="reference ZMP")
-    ax.plot(com[:, 0], com[:, 1], "g-", lw=1.5, label="CoM (simulated)")
-    ax.set(xlabel="x (m)", ylabel="y (m)", title=title, aspect="equal")
-    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.3), ncol=2, fontsize=8)
-    for k, (ax, name) in enumerate(zip(axes[1:], ("x (forward)", "y (lateral)"))):
-        ax.plot(t, zmp[:, k], "k-", lw=1, label="reference ZMP")
-        ax.plot(t, trace.body_ref[:, k], "b--", lw=1, label="LIPM body point")
-        ax.plot(t, com[:, k], "g-", lw=1.5, label="CoM (simulated)")
-        ax.set(xlabel="time (s)", ylabel=f"{name} (m)", title=f"{name} against time")
-        ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-
-
 def main(argv=None) -> int:
     args, cfg = parse_args(sys.argv[1:] if argv is None else argv)
     from pushrec_jax.jaxsetup import enable_compilation_cache
@@ -118,8 +77,9 @@ def main(argv=None) -> int:
               **{k: (round(v, 4) if isinstance(v, float) else v) for k, v in report.items()},
               "wall_s": round(time.perf_counter() - t0, 2)}
     if args.figure:
-        plot(trace, dt, robot.spec, args.figure,
-             f"walking at vx={args.vx} m/s, {args.seconds:g} s ({args.engine})")
+        from pushrec_jax import figures
+        figures.plot_walk(trace, dt, robot.spec, args.figure,
+                          f"walking at vx={args.vx} m/s, {args.seconds:g} s ({args.engine})")
     if args.json:
         print(json.dumps(report))
     else:

@@ -185,6 +185,9 @@ class PushConfig:
     impulse_ns: float = 0.0            # |J| (the largest |J| when random)
     direction_deg: float = 0.0         # 0 from behind toward +x, 90 toward +y
     random: bool = False               # reset draws |J| in [0, impulse_ns], any direction
+    like_es: bool = False              # reset draws the push as the ES trials do: |J| in
+                                       # [es.impulse_min_ns, es.impulse_max_ns], any direction,
+                                       # any walk phase (PPO's episodes, train_ppo.py)
 
     def validate(self) -> None:
         for n in ("time_s", "impulse_ns", "direction_deg"):

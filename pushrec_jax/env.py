@@ -83,9 +83,10 @@ class PushRecoveryEnv(Env):
         # z0 of eq. 10: the standing CoM height.
         self.g_over_z0 = 9.81 / self.spec.com_height_m
         # Held as NumPy: XLA compiles a trace that closes over these in seconds, but takes
-        # minutes over the same values held as device arrays.
-        with jax.ensure_compile_time_eval():
-            self._starts = jax.tree.map(np.asarray, self._make_starts())
+        # minutes over the same values held as device arrays. (Not under
+        # `ensure_compile_time_eval`: that runs the tick's constant maths op by op, one
+        # small XLA compile each, 20 s more per env.)
+        self._starts = jax.tree.map(np.asarray, jax.device_get(self._make_starts()))
 
     # --- Brax interface ---------------------------------------------------------------
     @property
@@ -101,17 +102,25 @@ class PushRecoveryEnv(Env):
         return "mjx"
 
     def reset(self, rng) -> State:
-        """A trial with the configured push: `push.impulse_ns` toward `push.direction_deg`,
-        or with `push.random` a draw of |J| in [0, impulse_ns] in any direction."""
-        push = self.cfg.push
+        """A trial with the configured push: `push.impulse_ns` toward `push.direction_deg`;
+        with `push.random` a draw of |J| in [0, impulse_ns] in any direction; with
+        `push.like_es` a draw from the ES trials' distribution (`trial.draw_pushes`: |J| in
+        [es.impulse_min_ns, es.impulse_max_ns], any direction, any walk phase)."""
+        push, e = self.cfg.push, self.cfg.es
         rng, k_mag, k_dir, k_var = jax.random.split(rng, 4)
-        if push.random:
+        phase = jnp.asarray(0, jnp.int32)
+        if push.like_es:
+            k_phase = jax.random.fold_in(k_dir, 1)
+            mag = jax.random.uniform(k_mag, minval=e.impulse_min_ns, maxval=e.impulse_max_ns)
+            a = 2 * jnp.pi * jax.random.uniform(k_dir)
+            phase = jax.random.randint(k_phase, (), 0, self.n_start_states)
+        elif push.random:
             mag = push.impulse_ns * jax.random.uniform(k_mag)
             a = 2 * jnp.pi * jax.random.uniform(k_dir)
         else:
             mag, a = push.impulse_ns, jnp.deg2rad(push.direction_deg)
         impulse = (mag * jnp.stack([jnp.cos(a), jnp.sin(a)])).astype(jnp.float32)
-        return self.reset_with(rng, impulse, jnp.asarray(self.push_step(), jnp.int32),
+        return self.reset_with(rng, impulse, jnp.asarray(self.push_step(), jnp.int32), phase,
                                variation=self.draw_variation(k_var))
 
     def step(self, state: State, action) -> State:

@@ -110,6 +110,9 @@ class Trainer:
         self.scale, self.lower, self.upper = (ravel_pytree(t)[0]
                                               for t in parameter_bounds(cfg))
         self.train_step = jax.jit(self._train_step)
+        # K settings of (σ, learning rate) in lockstep: one program, the same pushes and
+        # perturbation draws for every setting (common random numbers across the sweep).
+        self.sweep_step = jax.jit(jax.vmap(self._train_step, in_axes=(0, 0, None)))
 
     @property
     def trials_per_episode(self) -> int:
@@ -257,6 +260,60 @@ def train(cfg: Config, out: str | os.PathLike, seed: int = 0, resume: bool = Fal
     if bar is not None:
         bar.close()
     return RunResult(trainer, state, rows, time.perf_counter() - t_start, compile_s)
+
+
+class SweepResult(NamedTuple):
+    hypers: es.ESHyper          # (K,) the settings
+    state: es.ESState           # (K, ...) their final states
+    rows: list                  # rows[k]: metric dicts per episode, as in metrics.jsonl
+    wall_s: float
+
+
+def sweep(trainer: Trainer, sigmas, learning_rates, episodes: int, seed: int = 0,
+          progress: bool = False) -> SweepResult:
+    """Train K = len(sigmas) tables side by side, setting k with (sigmas[k],
+    learning_rates[k]), in one vmapped `train_step` per episode: every setting faces the
+    same pushes. Nothing is written to disk; `trainer.table` of `state` slices gives the
+    tables (`sweep_tables`)."""
+    sig = np.asarray(sigmas, np.float32).reshape(-1)
+    lr = np.asarray(learning_rates, np.float32).reshape(-1)
+    if sig.shape != lr.shape or sig.size < 1:
+        raise ConfigError(f"sweep: need as many sigmas as learning rates, got {sig.size} "
+                          f"and {lr.size}")
+    if not (np.all(np.isfinite(sig)) and np.all(sig > 0) and np.all(np.isfinite(lr))
+            and np.all(lr > 0)):
+        raise ConfigError("sweep: sigmas and learning rates must be finite and > 0")
+    if not (isinstance(episodes, int) and episodes >= 1):
+        raise ConfigError(f"sweep: episodes must be a positive integer, got {episodes!r}")
+    hypers = es.ESHyper(jnp.asarray(sig), jnp.asarray(lr))
+    state = jax.vmap(lambda h: es.init(trainer.strategy, trainer.x0, h, trainer.scale,
+                                       trainer.lower, trainer.upper))(hypers)
+    rows: list[list[dict]] = [[] for _ in sig]
+    n_trials = sig.size * (trainer.trials_per_episode + trainer.cfg.es.pushes)
+    t_start = time.perf_counter()
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+        bar = tqdm(total=episodes, unit="ep", dynamic_ncols=True)
+    for ep in range(episodes):
+        t0 = time.perf_counter()
+        state, m = trainer.sweep_step(state, hypers, episode_key(seed, ep))
+        m = jax.tree.map(np.asarray, jax.device_get(m))
+        dt = time.perf_counter() - t0
+        for k in range(sig.size):
+            rows[k].append(dict(episode=ep, **{f: float(v[k]) for f, v in m._asdict().items()},
+                                trials_per_s=n_trials / dt,
+                                wall_s=time.perf_counter() - t_start))
+        if bar is not None:
+            bar.update(1)
+    if bar is not None:
+        bar.close()
+    return SweepResult(hypers, state, rows, time.perf_counter() - t_start)
+
+
+def sweep_tables(trainer: Trainer, result: SweepResult) -> policy.TableParams:
+    """The K learned tables of a sweep, stacked (leading axis K)."""
+    return jax.vmap(trainer.table)(result.state)
 
 
 def region_grid(cfg: Config, env: PushRecoveryEnv) -> trial.Grid:

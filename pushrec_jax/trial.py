@@ -21,8 +21,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pushrec_jax import policy, recovery
-from pushrec_jax.env import PushRecoveryEnv
+from pushrec_jax import mlp, policy, recovery
+from pushrec_jax.env import PushRecoveryEnv, observation, scale_action
 
 
 class TrialResult(NamedTuple):
@@ -53,24 +53,31 @@ class TrialTrace(NamedTuple):
     accel: jnp.ndarray       # (T, 3)
     encoders: jnp.ndarray    # (T, 20)
     on_capture_step: jnp.ndarray  # (T,) the walk is executing an overridden step
+    qpos: jnp.ndarray        # (T, nq) generalised positions (for drawing the robot)
 
 
-def run(env: PushRecoveryEnv, params: policy.TableParams, impulse_ns, push_step,
+def run(env: PushRecoveryEnv, params, impulse_ns, push_step,
         phase_index=0, key=None, variation=None) -> tuple[TrialResult, TrialTrace]:
-    """One trial (traceable: vmap it over params and pushes). With `randomize.enabled` and
-    no `variation` given, the trial's physics is drawn from `key`."""
+    """One trial (traceable: vmap it over params and pushes). `params` is a table
+    (`policy.TableParams`) or an MLP (`mlp.MLPPolicy`, deterministic). With
+    `randomize.enabled` and no `variation` given, the trial's physics is drawn from `key`."""
     cfg = env.cfg
     key = jax.random.PRNGKey(0) if key is None else key
     if variation is None:
         variation = env.draw_variation(jax.random.fold_in(key, 1))
     state = env.reset_with(key, impulse_ns, push_step, phase_index, variation)
-    params = policy.project(params)
+    is_mlp = isinstance(params, mlp.MLPPolicy)
+    params = params if is_mlp else policy.project(params)
     torso = env.spec.torso_body_id
 
     def body(carry, _):
         c = carry
-        action = policy.act(cfg.table, cfg.recovery, params, c.loop.obs, c.ws,
-                            recovery.ps_hip(c.recovery), c.recovery.ps_step.astype(jnp.int32))
+        if is_mlp:
+            action = scale_action(cfg, mlp.normalised_action(params, observation(c)))
+        else:
+            action = policy.act(cfg.table, cfg.recovery, params, c.loop.obs, c.ws,
+                                recovery.ps_hip(c.recovery),
+                                c.recovery.ps_step.astype(jnp.int32))
         new, reward = env.tick(c, action)
         alive = ~c.fallen
         d = new.data
@@ -82,7 +89,7 @@ def run(env: PushRecoveryEnv, params: policy.TableParams, impulse_ns, push_step,
                          new.loop.walk.support, new.loop.walk.swing_end, new.loop.walk.feet,
                          new.fallen, new.loop.reading.gyro, new.loop.reading.accel,
                          new.loop.reading.encoders,
-                         new.loop.walk.overridden & new.loop.walk.active)
+                         new.loop.walk.overridden & new.loop.walk.active, d.qpos)
         return new, row
 
     final, trace = jax.lax.scan(body, state.pipeline_state, None, length=env.n_ticks)

@@ -86,3 +86,20 @@ def walk_batch(robot, walk_cfg):
     data0 = physics.mjx_stand_data(robot)
     key = jax.random.PRNGKey(0)
     return jax.jit(jax.vmap(lambda p, c, i: one(p, data0, c, i, key)[2], in_axes=(None, 0, 0)))
+
+
+# The notebooks take minutes each; everything else seconds. Run them first, longest first, so
+# the two workers of `make test` (pytest-xdist, `--dist loadgroup`: one test at a time) finish
+# together instead of one worker meeting all four at the end.
+_LONGEST_FIRST = ("03_training_sweeps", "04_time_step_convergence", "02_stability_region",
+                  "01_walk_and_push")
+
+
+def pytest_collection_modifyitems(items):
+    def key(item):
+        if getattr(item, "originalname", "") == "test_runs_top_to_bottom":
+            stem = item.callspec.id if hasattr(item, "callspec") else ""
+            return (0, _LONGEST_FIRST.index(stem) if stem in _LONGEST_FIRST else 9)
+        return (1, 0)
+
+    items.sort(key=key)

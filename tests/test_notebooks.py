@@ -1,0 +1,64 @@
+"""The notebooks run top to bottom in their SMALL setting and are stored without outputs."""
+
+import json
+import sys
+from pathlib import Path
+
+import nbformat
+import pytest
+
+NOTEBOOKS = sorted((Path(__file__).resolve().parent.parent / "notebooks").glob("*.ipynb"))
+EXPECTED = ["01_walk_and_push", "02_stability_region", "03_training_sweeps",
+            "04_time_step_convergence"]
+
+
+def test_every_notebook_is_there():
+    assert [p.stem for p in NOTEBOOKS] == EXPECTED
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
+def test_stored_stripped_with_a_size_switch(path):
+    nb = nbformat.read(path, as_version=4)
+    nbformat.validate(nb)
+    code = [c for c in nb.cells if c.cell_type == "code"]
+    assert code[0].source.strip() == "SMALL = True", "the first code cell is the size switch"
+    for c in code:
+        assert c.outputs == [] and c.execution_count is None, f"{path.name}: outputs stored"
+    # The package, the standard library and the plotting / array libraries: nothing from
+    # experiments/ or tests/.
+    text = "\n".join(c.source for c in code)
+    assert "experiments" not in text and "sys.path" not in text
+
+
+@pytest.fixture(scope="module")
+def kernel_name(tmp_path_factory, monkeypatch_module):
+    """A kernelspec for this interpreter (the project's venv), found before any other:
+    the `python3` spec a venv installs runs whatever `python` is first on PATH."""
+    root = tmp_path_factory.mktemp("jupyter")
+    spec = root / "kernels" / "pushrec-test"
+    spec.mkdir(parents=True)
+    (spec / "kernel.json").write_text(json.dumps({
+        "argv": [sys.executable, "-m", "ipykernel_launcher", "-f", "{connection_file}"],
+        "display_name": "pushrec_jax tests", "language": "python"}))
+    monkeypatch_module.setenv("JUPYTER_PATH", str(root))
+    return "pushrec-test"
+
+
+@pytest.fixture(scope="module")
+def monkeypatch_module():
+    mp = pytest.MonkeyPatch()
+    yield mp
+    mp.undo()
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
+def test_runs_top_to_bottom(path, tmp_path, kernel_name):
+    from nbclient import NotebookClient
+
+    nb = nbformat.read(path, as_version=4)
+    client = NotebookClient(nb, timeout=1200, kernel_name=kernel_name,
+                            resources={"metadata": {"path": str(path.parent)}})
+    try:
+        client.execute()   # raises CellExecutionError naming the cell and the traceback
+    finally:
+        nbformat.write(nb, tmp_path / path.name)   # the executed copy, for a look on failure
