@@ -4,7 +4,8 @@
 - action: A (eq. 9) normalised to [-1, 1]^6: (p_aux, θ_target, x_capture) × (x, y), scaled by
   the recovery limits.
 - one control tick = `SimConfig.substeps` physics steps; reward = -R with
-  R = |θ_gyro|² + (g / z0) |θ_IMU|² (eq. 10), from the robot's own sensors.
+  R = |θ_gyro|² + (g / z0) |θ_IMU|² (eq. 10), from the robot's own sensors, and
+  -fall_penalty * ticks once on the tick the robot falls (`step`).
 - done = fall: torso tilt or height past the thresholds, or any non-finite number, in which
   case the physics state is held at its last finite value (NaN never propagates).
 - reset: the standing pose (Sec. IV.B) or, with `env.walk`, a state of the walk at a chosen
@@ -124,7 +125,13 @@ class PushRecoveryEnv(Env):
                                variation=self.draw_variation(k_var))
 
     def step(self, state: State, action) -> State:
+        """One tick of A in [-1, 1]^6. reward = -R, and -fall_penalty * ticks once, on the
+        tick of a fall: an episode's return is then about the trial's ticks times the ES
+        fitness (-mean R - fall_penalty * fell), so falling early never pays."""
+        before = state.pipeline_state.fallen
         carry, reward = self.tick(state.pipeline_state, scale_action(self.cfg, action))
+        reward = reward - jnp.where(carry.fallen & ~before,
+                                    self.cfg.env.fall_penalty * self.n_ticks, 0.0)
         done = carry.fallen.astype(jnp.float32)
         metrics = dict(state.metrics, fell=done, R=-reward)
         return state.replace(pipeline_state=carry, obs=observation(carry), reward=reward,

@@ -17,7 +17,9 @@ COLOURS = {"none": "#888888", "default": "#1f77b4", "learned": "#d62728"}
 
 
 def named_table(name: str, spec, robot=None):
-    """'none', 'default' or a path to an export `.npz` -> (TableParams, TableSpec)."""
+    """'none', 'default' or a path to an export `.npz` -> (policy, TableSpec): a
+    `TableParams` and its spec, or for an MLP export an `mlp.MLPPolicy` and `spec` as given
+    (the MLP does not read the table's bins)."""
     from pushrec_jax import export, policy
 
     if name == "none":
@@ -25,6 +27,8 @@ def named_table(name: str, spec, robot=None):
     if name == "default":
         return policy.default_table(spec), spec
     ex = export.load(name, robot)
+    if ex.policy_kind == "mlp":
+        return export.mlp_policy(ex), spec
     return export.table_params(ex), export.table_spec(ex)
 
 

@@ -5,11 +5,13 @@ Flat named arrays, no pickle (DESIGN: export). One file holds:
 | key | what |
 | --- | --- |
 | `schema_version` | int, `SCHEMA_VERSION` |
-| `policy_kind` | `"table"` |
+| `policy_kind` | `"table"` (the paper's high level) or `"mlp"` (PPO, `train_ppo.py`) |
 | `robot_name`, `robot_mjcf_sha256` | the robot it was trained for and a hash of its MJCF |
 | `table_deadband`, `table_gain`, `table_punch`, `table_saturation` | float32, `policy.shape(spec)` |
 | `table_imu_edges`, `table_gyro_edges`, `table_foot_edges` | float64 bin edges (rad, rad/s, rad) |
 | `table_use_ws`, `table_use_ps_hip`, `table_use_ps_step` | bool: which phases index the table |
+| `mlp_obs_mean`, `mlp_obs_std` | (`mlp` only) float32 (13,): the observation normaliser |
+| `mlp_n_layers`, `mlp_w{i}`, `mlp_b{i}` | (`mlp` only) float32 kernels (in, out) and biases; SiLU between layers, tanh on the first 6 outputs (`mlp.py`) |
 | `recovery_limits` | float32 (3,): p_aux max (m), θ_target max (rad), x_capture max (m) |
 | `recovery_json` | the low-level controllers' constants (`RecoveryConfig`) as JSON |
 | `walk_json`, `walk_tau_s`, `walk_com_height_m`, `walk_t_step_s` | the walk the table was trained on |
@@ -18,7 +20,8 @@ Flat named arrays, no pickle (DESIGN: export). One file holds:
 | `control_hz`, `dt_s` | control rate and physics step of training |
 | `config_json` | the whole training `Config` as JSON |
 
-`save` writes through a temporary file and renames it, so an existing export is never left
+The `table_*` fields belong to `policy_kind` "table", the `mlp_*` fields to "mlp"; the rest
+is common. `save` writes through a temporary file and renames it, so an existing export is never left
 half-written. `load` checks every field and raises `ExportError` with one line naming it.
 """
 
@@ -64,6 +67,8 @@ class Export(NamedTuple):
     config: dict
     robot_name: str
     robot_mjcf_sha256: str
+    policy_kind: str = "table"
+    mlp: dict | None = None   # obs_mean, obs_std, weights [(in, out)], biases [(out,)]
 
     def cells(self) -> tuple[int, ...]:
         return (len(self.edges["imu"]) + 1, len(self.edges["gyro"]) + 1,
@@ -89,28 +94,42 @@ def mjcf_sha256(mjcf: str | os.PathLike) -> str:
     return h.hexdigest()
 
 
-def to_arrays(cfg, robot, table) -> dict[str, np.ndarray]:
-    """The export's named arrays for `table` (a `policy.TableParams`) trained under `cfg`."""
+def to_arrays(cfg, robot, policy) -> dict[str, np.ndarray]:
+    """The export's named arrays for `policy` trained under `cfg`: a table
+    (`policy.TableParams`) or an MLP (`mlp.MLPPolicy`)."""
     from pushrec_jax import config as config_lib
     from pushrec_jax import lipm
+    from pushrec_jax import mlp as mlp_lib
 
     spec, rec = cfg.table, cfg.recovery
-    arrays = {f"table_{n}": np.asarray(getattr(table, n), np.float32) for n in TABLE_FIELDS}
+    if isinstance(policy, mlp_lib.MLPPolicy):
+        kind = "mlp"
+        arrays = {"mlp_obs_mean": np.asarray(policy.obs_mean, np.float32),
+                  "mlp_obs_std": np.asarray(policy.obs_std, np.float32),
+                  "mlp_n_layers": np.asarray(len(policy.weights), np.int32)}
+        for i, (w, b) in enumerate(zip(policy.weights, policy.biases)):
+            arrays[f"mlp_w{i}"] = np.asarray(w, np.float32)
+            arrays[f"mlp_b{i}"] = np.asarray(b, np.float32)
+    else:
+        kind = "table"
+        arrays = {f"table_{n}": np.asarray(getattr(policy, n), np.float32)
+                  for n in TABLE_FIELDS}
+        arrays.update(
+            table_imu_edges=np.asarray(spec.imu_edges, np.float64).reshape(-1),
+            table_gyro_edges=np.asarray(spec.gyro_edges, np.float64).reshape(-1),
+            table_foot_edges=np.asarray(spec.foot_edges, np.float64).reshape(-1),
+            table_use_ws=np.asarray(spec.use_ws),
+            table_use_ps_hip=np.asarray(spec.use_ps_hip),
+            table_use_ps_step=np.asarray(spec.use_ps_step))
     for n, a in arrays.items():
-        if not np.all(np.isfinite(a)):
+        if a.dtype.kind == "f" and not np.all(np.isfinite(a)):
             raise ExportError(f"{n}: refusing to export non-finite values")
     com_h = robot.spec.com_height_m
     arrays.update(
         schema_version=np.asarray(SCHEMA_VERSION, np.int32),
-        policy_kind=np.asarray("table"),
+        policy_kind=np.asarray(kind),
         robot_name=np.asarray(robot_desc_name(robot)),
         robot_mjcf_sha256=np.asarray(mjcf_sha256(robot_mjcf(robot))),
-        table_imu_edges=np.asarray(spec.imu_edges, np.float64).reshape(-1),
-        table_gyro_edges=np.asarray(spec.gyro_edges, np.float64).reshape(-1),
-        table_foot_edges=np.asarray(spec.foot_edges, np.float64).reshape(-1),
-        table_use_ws=np.asarray(spec.use_ws),
-        table_use_ps_hip=np.asarray(spec.use_ps_hip),
-        table_use_ps_step=np.asarray(spec.use_ps_step),
         recovery_limits=np.asarray([rec.p_aux_max_m, rec.theta_target_max_rad,
                                     rec.x_capture_max_m], np.float32),
         recovery_json=np.asarray(json.dumps(config_lib.to_dict(rec), sort_keys=True)),
@@ -160,21 +179,23 @@ def write_npz_atomic(path: str | os.PathLike, arrays: dict) -> Path:
     return path
 
 
-def save(path: str | os.PathLike, cfg, robot, table) -> Path:
-    """Write the export atomically (`write_npz_atomic`)."""
-    return write_npz_atomic(path, to_arrays(cfg, robot, table))
+def save(path: str | os.PathLike, cfg, robot, policy) -> Path:
+    """Write the export of a table or an MLP atomically (`write_npz_atomic`)."""
+    return write_npz_atomic(path, to_arrays(cfg, robot, policy))
 
 
 _SCALARS = {
     "schema_version": "i", "control_hz": "f", "dt_s": "f", "walk_tau_s": "f",
     "walk_com_height_m": "f", "walk_t_step_s": "f",
-    "table_use_ws": "b", "table_use_ps_hip": "b", "table_use_ps_step": "b",
 }
+_TABLE_SCALARS = {"table_use_ws": "b", "table_use_ps_hip": "b", "table_use_ps_step": "b"}
 _STRINGS = ("policy_kind", "robot_name", "robot_mjcf_sha256", "recovery_json", "walk_json",
             "sensors_json", "config_json")
-REQUIRED = (tuple(_SCALARS) + _STRINGS + tuple(f"table_{n}" for n in TABLE_FIELDS)
-            + ("table_imu_edges", "table_gyro_edges", "table_foot_edges", "recovery_limits",
-               "leg_hip_pos", "leg_lengths"))
+REQUIRED = tuple(_SCALARS) + _STRINGS + ("recovery_limits", "leg_hip_pos", "leg_lengths")
+REQUIRED_TABLE = (tuple(_TABLE_SCALARS) + tuple(f"table_{n}" for n in TABLE_FIELDS)
+                  + ("table_imu_edges", "table_gyro_edges", "table_foot_edges"))
+REQUIRED_MLP = ("mlp_obs_mean", "mlp_obs_std", "mlp_n_layers")
+POLICY_KINDS = ("table", "mlp")
 
 
 def load(path: str | os.PathLike, robot=None) -> Export:
@@ -197,40 +218,39 @@ def load(path: str | os.PathLike, robot=None) -> Export:
     if missing:
         raise ExportError(f"{where}: missing field '{missing[0]}'"
                           + (f" (and {len(missing) - 1} more)" if len(missing) > 1 else ""))
-    vals = {}
-    for k, kind in _SCALARS.items():
-        a = raw[k]
-        ok = a.shape == () and {"i": a.dtype.kind in "iu", "f": a.dtype.kind in "fiu",
-                                "b": a.dtype.kind == "b"}[kind]
-        if not ok or (kind == "f" and not np.isfinite(a)):
-            raise ExportError(f"{where}: field '{k}' must be a finite scalar of kind "
-                              f"{kind}, got {a.dtype} {a.shape}")
-        vals[k] = a.item()
     for k in _STRINGS:
         if raw[k].shape != () or raw[k].dtype.kind != "U":
             raise ExportError(f"{where}: field '{k}' must be a string")
+    kind = str(raw["policy_kind"])
+    if kind not in POLICY_KINDS:
+        raise ExportError(f"{where}: field 'policy_kind' is {kind!r}; known: "
+                          f"{', '.join(POLICY_KINDS)}")
+    need = REQUIRED_TABLE if kind == "table" else REQUIRED_MLP
+    missing = [k for k in need if k not in raw]
+    if missing:
+        raise ExportError(f"{where}: missing field '{missing[0]}' (policy_kind {kind!r})"
+                          + (f" (and {len(missing) - 1} more)" if len(missing) > 1 else ""))
+    vals = {}
+    scalars = dict(_SCALARS, **(_TABLE_SCALARS if kind == "table" else {"mlp_n_layers": "i"}))
+    for k, sk in scalars.items():
+        a = raw[k]
+        ok = a.shape == () and {"i": a.dtype.kind in "iu", "f": a.dtype.kind in "fiu",
+                                "b": a.dtype.kind == "b"}[sk]
+        if not ok or (sk == "f" and not np.isfinite(a)):
+            raise ExportError(f"{where}: field '{k}' must be a finite scalar of kind "
+                              f"{sk}, got {a.dtype} {a.shape}")
+        vals[k] = a.item()
+    for k in _STRINGS:
         vals[k] = str(raw[k])
     if vals["schema_version"] != SCHEMA_VERSION:
         raise ExportError(f"{where}: field 'schema_version' is {vals['schema_version']}, this "
                           f"runtime reads {SCHEMA_VERSION}")
-    if vals["policy_kind"] != "table":
-        raise ExportError(f"{where}: field 'policy_kind' is {vals['policy_kind']!r}; only "
-                          f"'table' is known")
     parsed = {}
     for k in ("recovery_json", "walk_json", "sensors_json", "config_json"):
         try:
             parsed[k] = json.loads(vals[k])
         except json.JSONDecodeError:
             raise ExportError(f"{where}: field '{k}' is not valid JSON") from None
-    edges = {}
-    for n in ("imu", "gyro", "foot"):
-        e = raw[f"table_{n}_edges"]
-        if e.ndim != 1 or e.dtype.kind != "f" or not np.all(np.isfinite(e)) \
-                or np.any(np.diff(e) <= 0) or np.any(e <= 0):
-            raise ExportError(f"{where}: field 'table_{n}_edges' must be positive increasing "
-                              f"floats")
-        edges[n] = e.astype(np.float64)
-    use = {n: bool(vals[f"table_use_{n}"]) for n in ("ws", "ps_hip", "ps_step")}
     lim = raw["recovery_limits"]
     if lim.shape != (3,) or lim.dtype.kind != "f" or not np.all(np.isfinite(lim)) \
             or np.any(lim <= 0):
@@ -241,24 +261,30 @@ def load(path: str | os.PathLike, robot=None) -> Export:
             raise ExportError(f"{where}: field '{k}' must be finite floats of shape {shape}")
     if np.any(raw["leg_lengths"] <= 0):
         raise ExportError(f"{where}: field 'leg_lengths' must be positive")
-    ex = Export({}, edges, use, lim.astype(np.float32), parsed["recovery_json"],
+    edges, use, table, mlp = {}, {}, {}, None
+    if kind == "table":
+        edges, use = _check_table_edges(raw, vals, where)
+    else:
+        mlp = _check_mlp(raw, vals["mlp_n_layers"], where)
+    ex = Export(table, edges, use, lim.astype(np.float32), parsed["recovery_json"],
                 parsed["walk_json"], vals["walk_tau_s"], vals["walk_com_height_m"],
                 vals["walk_t_step_s"], parsed["sensors_json"],
                 raw["leg_hip_pos"].astype(np.float64), raw["leg_lengths"].astype(np.float64),
                 vals["control_hz"],
                 vals["dt_s"], parsed["config_json"], vals["robot_name"],
-                vals["robot_mjcf_sha256"])
-    want = ex.cells() + (N_CTRL, N_CHAN, N_IN)
-    for n in TABLE_FIELDS:
-        a = raw[f"table_{n}"]
-        if a.shape != want or a.dtype != np.float32:
-            raise ExportError(f"{where}: field 'table_{n}' has {a.dtype} {a.shape}, the bin "
-                              f"edges ask for float32 {want}")
-        if not np.all(np.isfinite(a)):
-            raise ExportError(f"{where}: field 'table_{n}' holds non-finite numbers")
-        if n in ("deadband", "saturation") and np.any(a < 0):
-            raise ExportError(f"{where}: field 'table_{n}' must be >= 0")
-        ex.table[n] = a
+                vals["robot_mjcf_sha256"], kind, mlp)
+    if kind == "table":
+        want = ex.cells() + (N_CTRL, N_CHAN, N_IN)
+        for n in TABLE_FIELDS:
+            a = raw[f"table_{n}"]
+            if a.shape != want or a.dtype != np.float32:
+                raise ExportError(f"{where}: field 'table_{n}' has {a.dtype} {a.shape}, the "
+                                  f"bin edges ask for float32 {want}")
+            if not np.all(np.isfinite(a)):
+                raise ExportError(f"{where}: field 'table_{n}' holds non-finite numbers")
+            if n in ("deadband", "saturation") and np.any(a < 0):
+                raise ExportError(f"{where}: field 'table_{n}' must be >= 0")
+            ex.table[n] = a
     if robot is not None:
         name, sha = robot_desc_name(robot), mjcf_sha256(robot_mjcf(robot))
         if ex.robot_name != name:
@@ -270,11 +296,77 @@ def load(path: str | os.PathLike, robot=None) -> Export:
     return ex
 
 
+def _check_table_edges(raw, vals, where):
+    edges = {}
+    for n in ("imu", "gyro", "foot"):
+        e = raw[f"table_{n}_edges"]
+        if e.ndim != 1 or e.dtype.kind != "f" or not np.all(np.isfinite(e)) \
+                or np.any(np.diff(e) <= 0) or np.any(e <= 0):
+            raise ExportError(f"{where}: field 'table_{n}_edges' must be positive increasing "
+                              f"floats")
+        edges[n] = e.astype(np.float64)
+    return edges, {n: bool(vals[f"table_use_{n}"]) for n in ("ws", "ps_hip", "ps_step")}
+
+
+MLP_OBS, MLP_OUT_MIN = 13, 6   # env.OBS_SIZE; at least the 6 action means
+
+
+def _check_mlp(raw, n_layers, where) -> dict:
+    if n_layers < 1:
+        raise ExportError(f"{where}: field 'mlp_n_layers' must be >= 1, got {n_layers}")
+    out = {}
+    for k in ("mlp_obs_mean", "mlp_obs_std"):
+        a = raw[k]
+        if a.shape != (MLP_OBS,) or a.dtype != np.float32 or not np.all(np.isfinite(a)):
+            raise ExportError(f"{where}: field '{k}' must be finite float32 ({MLP_OBS},)")
+        out[k[4:]] = a
+    if np.any(out["obs_std"] <= 0):
+        raise ExportError(f"{where}: field 'mlp_obs_std' must be > 0")
+    weights, biases, width = [], [], MLP_OBS
+    for i in range(n_layers):
+        for k in (f"mlp_w{i}", f"mlp_b{i}"):
+            if k not in raw:
+                raise ExportError(f"{where}: missing field '{k}' (mlp_n_layers is {n_layers})")
+        w, b = raw[f"mlp_w{i}"], raw[f"mlp_b{i}"]
+        if w.ndim != 2 or w.shape[0] != width or w.dtype != np.float32 \
+                or not np.all(np.isfinite(w)):
+            raise ExportError(f"{where}: field 'mlp_w{i}' has {w.dtype} {w.shape}, expected "
+                              f"finite float32 ({width}, n)")
+        if b.shape != (w.shape[1],) or b.dtype != np.float32 or not np.all(np.isfinite(b)):
+            raise ExportError(f"{where}: field 'mlp_b{i}' has {b.dtype} {b.shape}, expected "
+                              f"finite float32 ({w.shape[1]},)")
+        weights.append(w)
+        biases.append(b)
+        width = w.shape[1]
+    if width < MLP_OUT_MIN:
+        raise ExportError(f"{where}: field 'mlp_w{n_layers - 1}' has {width} outputs, need at "
+                          f"least {MLP_OUT_MIN}")
+    out.update(weights=weights, biases=biases)
+    return out
+
+
+def mlp_policy(ex: Export):
+    """The MLP as an `mlp.MLPPolicy` of JAX arrays."""
+    import jax.numpy as jnp
+
+    from pushrec_jax import mlp as mlp_lib
+
+    if ex.policy_kind != "mlp":
+        raise ExportError(f"policy_kind is {ex.policy_kind!r}, not 'mlp'")
+    m = ex.mlp
+    return mlp_lib.MLPPolicy(jnp.asarray(m["obs_mean"]), jnp.asarray(m["obs_std"]),
+                             tuple(jnp.asarray(w) for w in m["weights"]),
+                             tuple(jnp.asarray(b) for b in m["biases"]))
+
+
 def table_params(ex: Export):
     """The table as a `policy.TableParams` of JAX arrays."""
     import jax.numpy as jnp
 
     from pushrec_jax import policy
+
+    if ex.policy_kind != "table":
+        raise ExportError(f"policy_kind is {ex.policy_kind!r}, not 'table'")
 
     return policy.TableParams(*(jnp.asarray(ex.table[n]) for n in TABLE_FIELDS))
 

@@ -92,3 +92,31 @@ def enable_compilation_cache(path: str | os.PathLike | None = None) -> Path:
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
     return where
+
+
+def brax_pmap_compat() -> bool:
+    """Give JAX back `device_put_replicated` where it was removed (JAX >= 0.10), for Brax
+    0.14.2's training loops (PPO calls it once, to place the training state on the local
+    devices). Defined with public APIs as the new `jax.pmap` (shard_map-based) expects its
+    inputs: stacked on a leading device axis and sharded along it. Returns True if it
+    installed the function, False if JAX still has its own.
+    """
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    try:
+        jax.device_put_replicated  # noqa: B018
+        return False
+    except AttributeError:
+        pass
+
+    def device_put_replicated(x, devices):
+        devices = list(devices)
+        mesh = jax.sharding.Mesh(np.array(devices), ("devices",))
+        sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("devices"))
+        return jax.tree.map(lambda a: jax.device_put(
+            jnp.stack([jnp.asarray(a)] * len(devices)), sharding), x)
+
+    jax.device_put_replicated = device_put_replicated
+    return True

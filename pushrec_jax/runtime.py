@@ -103,11 +103,32 @@ def f(x, deadband, gain, punch, saturation) -> np.ndarray:
     return np.sum(np.where(past > 0, out, 0.0), axis=-1)
 
 
+class MLP:
+    """mlp.normalised_action in NumPy: S (13,) -> [-1, 1]^6 (float64 arithmetic)."""
+
+    def __init__(self, m: dict):
+        self.mean = np.asarray(m["obs_mean"], np.float64)
+        self.std = np.asarray(m["obs_std"], np.float64)
+        self.weights = [np.asarray(w, np.float64) for w in m["weights"]]
+        self.biases = [np.asarray(b, np.float64) for b in m["biases"]]
+
+    def __call__(self, obs) -> np.ndarray:
+        x = (np.asarray(obs, np.float64) - self.mean) / self.std
+        last = len(self.weights) - 1
+        for i, (w, b) in enumerate(zip(self.weights, self.biases)):
+            x = x @ w + b
+            if i < last:
+                x = x / (1.0 + np.exp(-x))        # SiLU
+        return np.tanh(x[:6])
+
+
 class Controller:
-    """The exported table and the recovery strategies' state machine."""
+    """The exported policy (table or MLP) and the recovery strategies' state machine."""
 
     def __init__(self, ex: export_lib.Export):
         self.ex = ex
+        self.kind = ex.policy_kind
+        self.mlp = None if ex.mlp is None else MLP(ex.mlp)
         self.table = {k: np.asarray(v, np.float64) for k, v in ex.table.items()}
         self.edges = ex.edges
         self.use = ex.use
@@ -163,7 +184,13 @@ class Controller:
         return int(np.searchsorted(edges, abs(x), side="left")) if len(edges) else 0
 
     def act(self, theta_imu, theta_gyro, theta_foot, ws, ps_hip, ps_step):
-        """policy.act: A = (p_aux, θ_target, x_capture), each (sagittal x, lateral y)."""
+        """policy.act (or the MLP): A = (p_aux, θ_target, x_capture), each (sagittal x,
+        lateral y)."""
+        if self.mlp is not None:
+            obs = np.concatenate([theta_imu, theta_gyro, theta_foot, np.eye(4)[int(ws)],
+                                  np.asarray(ps_hip, np.float64), [float(ps_step)]])
+            u = self.mlp(obs).reshape(3, 2) * self.limits[:, None]
+            return u[0], u[1], u[2]
         comps = np.stack([theta_imu, theta_gyro, theta_foot], axis=-1)    # (roll/pitch, in)
         x = comps[::-1] * np.array([1.0, -1.0])[:, None]                  # (channel, in)
         u = np.zeros((3, 2))

@@ -1,0 +1,139 @@
+"""Train an MLP high level with Brax's PPO on `PushRecoveryEnv`: the unsimplified problem.
+
+    python experiments/train_ppo.py                           # quick: a 2-core CPU, minutes
+    python experiments/train_ppo.py --preset gpu --out runs/ppo_gpu
+    python experiments/train_ppo.py --set ppo.num_timesteps=200000 --set env.walk=forward
+
+The policy maps the continuous state S (eq. 8) to the continuous action A (eq. 9); the reward
+is -R (eq. 10) per tick and -fall_penalty * ticks once on a fall, so an episode's return is
+the ES fitness times the trial's ticks. Each episode's push is drawn as the ES trials draw
+theirs (`push.like_es`: |J| in [es.impulse_min_ns, es.impulse_max_ns], any direction, any
+walk phase), redrawn at every reset. Brax's `ppo.train` runs unchanged; the run folder gets
+what `train_es.py` writes: config.json, metrics.jsonl / metrics.csv (one row per
+evaluation), params.npz (`policy_kind` "mlp"), stability_region.png and summary.json with the
+same keys where they apply. Bad input: one line and exit code 2, before anything compiles.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+# PPO's knobs (Brax `ppo.train` arguments); --set ppo.NAME=VALUE overrides one.
+PPO_DEFAULTS = dict(
+    num_timesteps=40_960, num_envs=32, batch_size=32, num_minibatches=4, unroll_length=10,
+    num_updates_per_batch=4, num_evals=4, num_eval_envs=32, learning_rate=3e-4,
+    entropy_cost=1e-3, discounting=0.97, reward_scaling=0.01, hidden=(32, 32), seed=0)
+PRESETS = {
+    # A 2-core CPU in minutes: 40,960 env steps (410 trials' worth).
+    "quick": {},
+    # One accelerator, the ES `gpu` preset's budget: 100 episodes x 4,104 trials x 100 ticks.
+    "gpu": dict(num_timesteps=41_040_000, num_envs=4096, batch_size=1024, num_minibatches=16,
+                unroll_length=20, num_updates_per_batch=4, num_evals=20, num_eval_envs=1024,
+                learning_rate=3e-4, hidden=(64, 64)),
+}
+
+
+def parse_args(argv):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--preset", default="quick", help=f"one of {', '.join(PRESETS)}")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="A.B=V",
+                   help="override: ppo.NAME (PPO_DEFAULTS) or any Config field (repeatable)")
+    p.add_argument("--seed", type=int, default=None, help="PPO seed (default ppo.seed)")
+    p.add_argument("--out", default=None, help="run folder (default runs/ppo_PRESET)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--no-figure", action="store_true", help="skip stability_region.png")
+    p.add_argument("--json", action="store_true", help="print summary.json at the end")
+    args = p.parse_args(argv)
+    from pushrec_jax import config as config_lib
+    from pushrec_jax import train
+
+    try:
+        if args.preset not in PRESETS:
+            raise config_lib.ConfigError(f"unknown preset {args.preset!r} (choose from "
+                                         f"{', '.join(PRESETS)})")
+        ppo_cfg, cfg = build_config(args.preset, args.overrides)
+        if args.seed is not None:
+            ppo_cfg["seed"] = args.seed
+        out = train.check_out_dir(args.out or f"runs/ppo_{args.preset}")
+    except config_lib.ConfigError as err:
+        p.exit(2, f"train_ppo: {err}\n")
+    return args, ppo_cfg, cfg, out
+
+
+def build_config(preset: str, overrides):
+    """(ppo dict, Config): the preset, then `ppo.*` and Config overrides; validated."""
+    from pushrec_jax import config as config_lib
+
+    ppo_cfg = dict(PPO_DEFAULTS, **PRESETS[preset])
+    rest = []
+    for o in overrides:
+        key, sep, value = o.partition("=")
+        if not sep:
+            raise config_lib.ConfigError(f"--set {o!r}: expected A.B=VALUE")
+        if key.startswith("ppo."):
+            name = key[4:]
+            if name not in PPO_DEFAULTS:
+                raise config_lib.ConfigError(f"--set {key}: unknown PPO setting (known: "
+                                             f"{', '.join(PPO_DEFAULTS)})")
+            ppo_cfg[name] = _parse_like(PPO_DEFAULTS[name], value, key)
+        else:
+            rest.append(o)
+    cfg = config_lib.apply_overrides(config_lib.Config(), ["push.like_es=true", *rest])
+    cfg = cfg.validate()
+    _check_ppo(ppo_cfg)
+    return ppo_cfg, cfg
+
+
+def _parse_like(default, text, key):
+    from pushrec_jax.config import ConfigError
+
+    try:
+        if isinstance(default, tuple):
+            v = tuple(int(x) for x in json.loads(text))
+            if not v or any(x < 1 for x in v):
+                raise ValueError
+            return v
+        return type(default)(float(text)) if isinstance(default, int) else float(text)
+    except (ValueError, TypeError, json.JSONDecodeError):
+        raise ConfigError(f"--set {key}={text}: expected {type(default).__name__}") from None
+
+
+def _check_ppo(c):
+    from pushrec_jax.config import ConfigError
+
+    for k in ("num_timesteps", "num_envs", "batch_size", "num_minibatches", "unroll_length",
+              "num_updates_per_batch", "num_evals", "num_eval_envs"):
+        if not c[k] >= 1:
+            raise ConfigError(f"ppo.{k} must be >= 1, got {c[k]}")
+    if (c["batch_size"] * c["num_minibatches"]) % c["num_envs"]:
+        raise ConfigError(f"ppo.batch_size x ppo.num_minibatches ({c['batch_size']} x "
+                          f"{c['num_minibatches']}) must be a multiple of ppo.num_envs "
+                          f"({c['num_envs']})")
+    for k in ("learning_rate", "reward_scaling"):
+        if not c[k] > 0:
+            raise ConfigError(f"ppo.{k} must be > 0, got {c[k]}")
+    if not 0 < c["discounting"] <= 1:
+        raise ConfigError(f"ppo.discounting must be in (0, 1], got {c['discounting']}")
+
+
+def main(argv=None) -> int:
+    args, ppo_cfg, cfg, out = parse_args(sys.argv[1:] if argv is None else argv)
+    from pushrec_jax.jaxsetup import enable_compilation_cache
+
+    enable_compilation_cache()
+    from pushrec_jax import ppo
+
+    summary = ppo.run(cfg, ppo_cfg, out, progress=not args.no_progress,
+                      figure=not args.no_figure)
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        for k in ("wall_s", "env_steps", "area_ns2", "params"):
+            print(f"{k:>10}: {summary[k]}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

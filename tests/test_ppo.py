@@ -1,0 +1,124 @@
+"""Brax PPO on the push env: a few iterations move the policy; the MLP export round-trips;
+the NumPy runtime's MLP matches JAX; an MLP that outputs zero is the bare walk."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from pushrec_jax import config as config_lib
+from pushrec_jax import export, mlp, policy, runtime, trial
+from pushrec_jax.env import OBS_SIZE, PushRecoveryEnv
+
+ROOT = Path(__file__).resolve().parent.parent
+TINY = dict(num_timesteps=480, num_envs=8, batch_size=8, num_minibatches=2, unroll_length=6,
+            num_updates_per_batch=2, num_evals=3, num_eval_envs=8, learning_rate=1e-3,
+            entropy_cost=1e-3, discounting=0.97, reward_scaling=0.01, hidden=(16, 16), seed=0)
+
+
+@pytest.fixture(scope="module")
+def ppo_env(robot):
+    cfg = config_lib.apply_overrides(config_lib.Config(), ["push.like_es=true",
+                                                           "env.trial_s=0.4",
+                                                           "push.time_s=0.1"])
+    return PushRecoveryEnv(cfg.validate(), robot)
+
+
+@pytest.fixture(scope="module")
+def trained(ppo_env):
+    from pushrec_jax import ppo
+
+    evals = []
+    learned, make_policy, params = ppo.train_policy(ppo_env, TINY,
+                                                    lambda step, m: evals.append(dict(m)))
+    return learned, make_policy, params, evals
+
+
+def test_a_few_iterations_change_the_policy_and_its_return(trained):
+    learned, make_policy, params, evals = trained
+    assert len(evals) == TINY["num_evals"]
+    returns = [e["eval/episode_reward"] for e in evals]
+    assert all(np.isfinite(returns)) and returns[0] != returns[-1]
+    # The deterministic policy the export holds is Brax's own, to float32 rounding.
+    obs = jax.random.normal(jax.random.PRNGKey(3), (64, OBS_SIZE)) * 0.5
+    brax_a = make_policy(params, deterministic=True)(obs, jax.random.PRNGKey(0))[0]
+    ours = jax.vmap(lambda o: mlp.normalised_action(learned, o))(obs)
+    assert np.max(np.abs(np.asarray(brax_a) - np.asarray(ours))) <= 1e-5
+    assert np.std(np.asarray(ours)) > 0
+
+
+def test_export_round_trip_and_runtime_mlp_matches_jax(trained, ppo_env, tmp_path, robot):
+    learned = trained[0]
+    path = export.save(tmp_path / "ppo.npz", ppo_env.cfg, robot, learned)
+    ex = export.load(path, robot)
+    assert ex.policy_kind == "mlp"
+    back = export.mlp_policy(ex)
+    for a, b in zip(jax.tree.leaves(learned), jax.tree.leaves(back)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    net = runtime.MLP(ex.mlp)
+    obs = np.random.default_rng(0).normal(size=(200, OBS_SIZE)) * 0.5
+    jax_a = np.asarray(jax.vmap(lambda o: mlp.normalised_action(back, o))(
+        jnp.asarray(obs, jnp.float32)))
+    np_a = np.stack([net(o) for o in obs.astype(np.float32)])
+    assert np.max(np.abs(jax_a - np_a)) <= 1e-5
+    # The controller scales it by the recovery limits into A.
+    ctl = runtime.Controller(ex)
+    p_aux, theta_t, x_cap = ctl.act(obs[0, 0:2], obs[0, 2:4], obs[0, 4:6], 0,
+                                    np.zeros(2, int), False)
+    o = np.concatenate([obs[0, :6], [1, 0, 0, 0, 0, 0, 0]])
+    want = net(o).reshape(3, 2) * ex.recovery_limits[:, None]
+    np.testing.assert_allclose(np.stack([p_aux, theta_t, x_cap]), want, rtol=0, atol=1e-12)
+
+
+def test_zero_output_mlp_is_the_bare_walk(ppo_env):
+    """An MLP whose last layer is zero acts A = 0: the same trial as the zero table."""
+    key = jax.random.PRNGKey(1)
+    w = (jax.random.normal(key, (OBS_SIZE, 8)), jnp.zeros((8, 12)))
+    b = (jnp.zeros(8), jnp.zeros(12))
+    net = mlp.MLPPolicy(jnp.zeros(OBS_SIZE), jnp.ones(OBS_SIZE), w, b)
+    impulse = jnp.asarray([1.2, 0.4], jnp.float32)
+
+    @jax.jit
+    def both(net, table):
+        r1, t1 = trial.run(ppo_env, net, impulse, ppo_env.push_step())
+        r2, t2 = trial.run(ppo_env, table, impulse, ppo_env.push_step())
+        return t1.torso_pos, t2.torso_pos, r1.fitness, r2.fitness
+
+    p1, p2, f1, f2 = both(net, policy.zeros(ppo_env.cfg.table))
+    np.testing.assert_array_equal(np.asarray(p1), np.asarray(p2))
+    assert float(f1) == float(f2)
+
+
+def test_mlp_export_with_a_bad_layer_is_refused_naming_it(tmp_path, robot):
+    cfg = config_lib.Config()
+    net = mlp.MLPPolicy(np.zeros(OBS_SIZE, np.float32), np.ones(OBS_SIZE, np.float32),
+                        (np.ones((OBS_SIZE, 4), np.float32), np.ones((4, 12), np.float32)),
+                        (np.zeros(4, np.float32), np.zeros(12, np.float32)))
+    arrays = export.to_arrays(cfg, robot, net)
+    arrays["mlp_w1"] = np.ones((5, 12), np.float32)       # does not follow layer 0's width
+    bad = export.write_npz_atomic(tmp_path / "bad.npz", arrays)
+    with pytest.raises(export.ExportError, match="mlp_w1"):
+        export.load(bad)
+    del arrays["mlp_b0"]
+    bad = export.write_npz_atomic(tmp_path / "bad2.npz", arrays)
+    with pytest.raises(export.ExportError, match="mlp_b0"):
+        export.load(bad)
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--preset", "big"], "unknown preset"),
+    (["--set", "ppo.num_envs=3"], "multiple of ppo.num_envs"),
+    (["--set", "ppo.nope=1"], "unknown PPO setting"),
+    (["--set", "es.sigma=x"], "es.sigma"),
+])
+def test_cli_bad_input_exits_2_with_one_line(args, words, tmp_path):
+    r = subprocess.run([sys.executable, str(ROOT / "experiments" / "train_ppo.py"), *args,
+                        "--out", str(tmp_path / "run")], capture_output=True, text=True,
+                       timeout=300)
+    assert r.returncode == 2
+    lines = [ln for ln in r.stderr.strip().splitlines() if ln.startswith("train_ppo:")]
+    assert len(lines) == 1 and words in lines[0], r.stderr
