@@ -9,6 +9,8 @@
 Writes under --out: metrics.jsonl / metrics.csv (one row per episode), checkpoint.npz (every
 train.checkpoint_every episodes, atomically), config.json, params.npz (the robot export),
 stability_region.png (learned vs hand-tuned vs none) and summary.json.
+Each episode's trials are split over every local device (and with --distributed over every
+host's); one device runs the same program, with the same result.
 Bad input (unknown preset or key, wrong value, trials that do not fit the candidates, an
 output folder that cannot be written) prints one line and exits with code 2 before any
 compilation.
@@ -36,6 +38,9 @@ def parse(argv):
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true", help="print summary.json to stdout")
     p.add_argument("--no-figure", action="store_true", help="skip the stability-region figure")
+    p.add_argument("--distributed", action="store_true",
+                   help="several hosts: jax.distributed.initialize() (coordinator from the "
+                        "cluster's environment), each episode split over every host's devices")
     args = p.parse_args(argv)
     try:
         sets = list(args.set)
@@ -51,13 +56,21 @@ def parse(argv):
 def main(argv=None) -> int:
     args, cfg, out = parse(sys.argv[1:] if argv is None else argv)
     from pushrec_jax import checkpoint, train
+    from pushrec_jax.config import ConfigError
     from pushrec_jax.jaxsetup import enable_compilation_cache
 
     enable_compilation_cache()
+    if args.distributed:
+        import jax
+
+        jax.distributed.initialize()
+        if jax.process_index() != 0:    # every host computes; host 0 keeps the run folder
+            out = train.check_out_dir(out / f".process{jax.process_index()}")
+            args.no_progress, args.json = True, False
     try:
         run = train.train(cfg, out, seed=args.seed, resume=args.resume,
                           progress=not args.no_progress)
-    except checkpoint.CheckpointError as err:
+    except (checkpoint.CheckpointError, ConfigError) as err:
         print(f"train_es: {err}", file=sys.stderr)
         return 2
     summary = train.finish(run, out, args.seed, figure=not args.no_figure)

@@ -286,6 +286,10 @@ class TrainConfig:
     region_max_ns: float = 3.0
     region_magnitudes: int = 15
     region_phases: int = 4             # walk phases sampled when env.walk is not stop
+    shards: int = 0                    # chunks each episode's trials are cut into, a
+                                       # multiple of the devices (0: one per device, the
+                                       # fastest); runs on 1 and D devices match bit for bit
+                                       # at equal shards >= 2 D (trial.evaluate_sharded)
 
     def validate(self) -> None:
         if self.init not in ("default", "zeros"):
@@ -295,6 +299,9 @@ class TrainConfig:
             v = getattr(self, n)
             if not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):
                 raise ConfigError(f"train.{n} must be a positive integer, got {v!r}")
+        if not (isinstance(self.shards, int) and not isinstance(self.shards, bool)
+                and self.shards >= 0):
+            raise ConfigError(f"train.shards must be an integer >= 0, got {self.shards!r}")
         if self.region_directions < 16:
             raise ConfigError(f"train.region_directions must be >= 16, got "
                               f"{self.region_directions}")

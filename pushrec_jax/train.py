@@ -98,9 +98,21 @@ class EpisodeMetrics(NamedTuple):
 class Trainer:
     """Holds the env, the strategy and the jitted `train_step` of one configuration."""
 
-    def __init__(self, cfg: Config, robot=None):
+    def __init__(self, cfg: Config, robot=None, devices=None):
         self.cfg = cfg.validate()
         self.env = PushRecoveryEnv(cfg, robot)
+        # Each episode's candidates x pushes are split over these (all, by default; one
+        # device runs the same program): trial.evaluate_sharded.
+        self.mesh = trial.trial_mesh(devices)
+        n_dev = int(self.mesh.devices.size)
+        self.shards = cfg.train.shards or n_dev
+        if self.shards % n_dev:
+            raise ConfigError(f"train.shards={self.shards} is not a multiple of the {n_dev} "
+                              f"devices")
+        # Everything in and out of a step replicated on the mesh: one compilation whatever
+        # the inputs' placement (fresh, resumed from NumPy, or the last step's output).
+        rep = jax.sharding.NamedSharding(self.mesh, jax.sharding.PartitionSpec())
+        self.replicated = rep
         e = cfg.es
         self.strategy = es.make(e.algorithm, e.candidates, e.optimizer)
         self.hyper = es.ESHyper(jnp.float32(e.sigma), jnp.float32(e.learning_rate))
@@ -109,10 +121,11 @@ class Trainer:
         self.x0, self.unravel = ravel_pytree(start)
         self.scale, self.lower, self.upper = (ravel_pytree(t)[0]
                                               for t in parameter_bounds(cfg))
-        self.train_step = jax.jit(self._train_step)
+        self.train_step = jax.jit(self._train_step, in_shardings=rep, out_shardings=rep)
         # K settings of (σ, learning rate) in lockstep: one program, the same pushes and
         # perturbation draws for every setting (common random numbers across the sweep).
-        self.sweep_step = jax.jit(jax.vmap(self._train_step, in_axes=(0, 0, None)))
+        self.sweep_step = jax.jit(jax.vmap(self._train_step, in_axes=(0, 0, None)),
+                                  in_shardings=rep, out_shardings=rep)
 
     @property
     def trials_per_episode(self) -> int:
@@ -120,22 +133,32 @@ class Trainer:
         return self.cfg.es.candidates * self.cfg.es.pushes
 
     def init(self) -> es.ESState:
-        return es.init(self.strategy, self.x0, self.hyper, self.scale, self.lower, self.upper)
+        return self.place(es.init(self.strategy, self.x0, self.hyper, self.scale, self.lower,
+                                  self.upper))
+
+    def place(self, tree):
+        """`tree` replicated on the mesh, as `train_step` takes and returns it (a state made
+        elsewhere, e.g. loaded from a checkpoint, would otherwise compile it again)."""
+        return jax.device_put(tree, self.replicated)
 
     def table(self, state: es.ESState) -> policy.TableParams:
         return policy.project(self.unravel(state.mean))
 
     def _train_step(self, state: es.ESState, hyper: es.ESHyper, key):
         k_ask, k_push = jax.random.split(key)
-        cand = es.ask(self.strategy, state, k_ask, hyper)                 # (C, n)
+        # Replicated, as everything outside the trials: XLA may otherwise split the ES
+        # maths over the mesh and sum in another order on another device count.
+        fix = lambda x: jax.lax.with_sharding_constraint(x, self.replicated)  # noqa: E731
+        cand = fix(es.ask(self.strategy, state, k_ask, hyper))            # (C, n)
         tables = jax.vmap(self.unravel)(jnp.concatenate([cand, state.mean[None]]))
         e = self.cfg.es
         pushes = trial.draw_pushes(self.env, k_push, e.pushes, e.impulse_min_ns,
                                    e.impulse_max_ns)
-        res = trial.evaluate(self.env, tables, pushes)                   # (C + 1, P)
-        fit = jnp.mean(res.fitness, axis=1)
-        fell = jnp.mean(res.fell.astype(jnp.float32), axis=1)
-        new = es.tell(self.strategy, state, cand, fit[:-1], hyper)
+        res = trial.evaluate_sharded(self.env, tables, pushes, self.mesh,  # (C + 1, P)
+                                     self.shards)
+        fit = fix(jnp.mean(res.fitness, axis=1))
+        fell = fix(jnp.mean(res.fell.astype(jnp.float32), axis=1))
+        new = jax.tree.map(fix, es.tell(self.strategy, state, cand, fit[:-1], hyper))
         return new, EpisodeMetrics(fit[-1], fell[-1], jnp.mean(fit[:-1]), jnp.max(fit[:-1]),
                                    jnp.mean(fell[:-1]))
 
@@ -221,6 +244,7 @@ def train(cfg: Config, out: str | os.PathLike, seed: int = 0, resume: bool = Fal
     rows: list[dict] = []
     if resume and ckpt.is_file():
         state, start = checkpoint.load(ckpt, state, cfg_json)
+        state = trainer.place(state)
         rows = [r for r in _read_metrics(out) if r["episode"] < start]
     (out / "config.json").write_text(cfg_json)
     _rewrite_metrics(out, rows)
@@ -286,8 +310,9 @@ def sweep(trainer: Trainer, sigmas, learning_rates, episodes: int, seed: int = 0
     if not (isinstance(episodes, int) and episodes >= 1):
         raise ConfigError(f"sweep: episodes must be a positive integer, got {episodes!r}")
     hypers = es.ESHyper(jnp.asarray(sig), jnp.asarray(lr))
-    state = jax.vmap(lambda h: es.init(trainer.strategy, trainer.x0, h, trainer.scale,
-                                       trainer.lower, trainer.upper))(hypers)
+    state = trainer.place(jax.vmap(lambda h: es.init(trainer.strategy, trainer.x0, h,
+                                                     trainer.scale, trainer.lower,
+                                                     trainer.upper))(hypers))
     rows: list[list[dict]] = [[] for _ in sig]
     n_trials = sig.size * (trainer.trials_per_episode + trainer.cfg.es.pushes)
     t_start = time.perf_counter()
@@ -334,7 +359,9 @@ def finish(run: RunResult, out: str | os.PathLike, seed: int, figure: bool = Tru
     grid = region_grid(cfg, trainer.env)
     batch = jax.tree.map(lambda *x: jnp.stack(x), *tables.values())
     t0 = time.perf_counter()
-    regions = dict(zip(tables, trial.stability_region(trainer.env, batch, grid)))
+    sharded = jax.jit(lambda p, q: trial.evaluate_sharded(trainer.env, p, q, trainer.mesh,
+                                                          trainer.shards))
+    regions = dict(zip(tables, trial.stability_region(trainer.env, batch, grid, sharded)))
     region_s = time.perf_counter() - t0
     rows = run.rows
     start = "default" if cfg.train.init == "default" else "none"
@@ -355,7 +382,7 @@ def finish(run: RunResult, out: str | os.PathLike, seed: int, figure: bool = Tru
         "wall_s": round(run.wall_s, 2),
         "first_episode_s": round(run.compile_s, 2),
         "region_s": round(region_s, 2),
-        "devices": jax.device_count(),
+        "devices": int(trainer.mesh.devices.size),
         "backend": jax.default_backend(),
         "device_kind": jax.devices()[0].device_kind,
         "seed": seed,

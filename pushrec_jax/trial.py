@@ -137,6 +137,65 @@ def evaluate(env: PushRecoveryEnv, params_batch: policy.TableParams,
         params_batch, *pushes)
 
 
+def trial_mesh(devices=None):
+    """A 1-D mesh (axis "trials") over `devices` (default: every device, all hosts)."""
+    devs = np.asarray(jax.devices() if devices is None else devices)
+    return jax.sharding.Mesh(devs.reshape(-1), ("trials",))
+
+
+def evaluate_sharded(env: PushRecoveryEnv, params_batch, pushes: Pushes,
+                     mesh, shards: int | None = None) -> TrialResult:
+    """`evaluate`, with the C x P trials split evenly over the devices of `mesh`.
+
+    The (candidate, push) pairs are laid out flat, padded to a multiple of the device count
+    (the padding repeats pair 0 and is dropped), and each device runs its share with
+    `shard_map`; tables and pushes are replicated, the results gathered to (C, P).
+
+    `shards` (a multiple of the device count; default: the device count) cuts the batch into
+    that many equal chunks, each device running its chunks one after another (`lax.map`).
+    XLA rounds the last bits of a vmapped trial differently at different batch sizes and
+    program shapes (about 5e-6 in a fitness), so runs on 1 and D devices agree bit for bit
+    only when they use the same `shards` and every device loops over at least two chunks
+    (shards >= 2 D: the same loop body on both); measured on 1 and 4 CPU devices
+    (tests/test_sharding.py). The default, one chunk per device, is the fastest.
+    """
+    from jax.sharding import PartitionSpec as P
+
+    c = jax.tree.leaves(params_batch)[0].shape[0]
+    p = pushes.impulse_ns.shape[0]
+    n = c * p
+    d = mesh.devices.size
+    s = d if shards is None else int(shards)
+    if s < 1 or s % d:
+        raise ValueError(f"evaluate_sharded: shards={s} must be a positive multiple of the "
+                         f"{d} devices")
+    idx = jnp.arange(-(-n // s) * s)
+    ci = jnp.where(idx < n, idx // p, 0)
+    pi = jnp.where(idx < n, idx % p, 0)
+    per_device = s // d
+
+    def local(ci, pi, tables, pushes):
+        def one(i, j):
+            t = jax.tree.map(lambda x: x[i], tables)
+            q = jax.tree.map(lambda x: x[j], pushes)
+            return run(env, t, q.impulse_ns, q.push_step, q.phase_index, q.key)[0]
+
+        if per_device == 1:
+            return jax.vmap(one)(ci, pi)
+        chunks = jax.lax.map(lambda ij: jax.vmap(one)(*ij),
+                             (ci.reshape(per_device, -1), pi.reshape(per_device, -1)))
+        return jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), chunks)
+
+    rep = jax.tree.map(lambda _: P(), (params_batch, pushes))
+    res = jax.shard_map(local, mesh=mesh, in_specs=(P("trials"), P("trials")) + rep,
+                        out_specs=P("trials"), check_vma=False)(ci, pi, params_batch, pushes)
+    # Gathered onto every device before anything reduces them: a sum over a sharded axis
+    # would add in another order on another device count.
+    rep = jax.sharding.NamedSharding(mesh, P())
+    res = jax.tree.map(lambda x: jax.lax.with_sharding_constraint(x, rep), res)
+    return jax.tree.map(lambda x: x[:n].reshape((c, p) + x.shape[1:]), res)
+
+
 class Grid(NamedTuple):
     """A stability-region sweep: directions (deg, 0 = from behind toward +x, 90 toward +y),
     magnitudes (N*s, increasing) and walk phases (start-state indices)."""

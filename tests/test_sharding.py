@@ -1,0 +1,44 @@
+"""Episodes split over devices give the same training as one device (4 CPU devices here)."""
+
+import os
+import subprocess
+import sys
+import textwrap
+
+SCRIPT = textwrap.dedent("""
+    import pushrec_jax
+    from pushrec_jax.jaxsetup import enable_compilation_cache
+    enable_compilation_cache()
+    import jax, numpy as np
+    from pushrec_jax import train
+    assert jax.device_count() == 4, jax.devices()
+    # 6 candidates + the mean x 2 pushes = 14 trials: not a multiple of 4 (padding runs).
+    # train.shards=8 on both: the same chunks of trials, looped over on every device
+    # (8 on one, 2 on each of four), whatever the device count.
+    cfg = train.preset_config("quick", ["es.candidates=6", "es.trials=12", "env.trial_s=0.6",
+                                        "push.time_s=0.2", "train.shards=8"])
+    out = {}
+    for n in (1, 4):
+        tr = train.Trainer(cfg, devices=jax.devices()[:n])
+        state = tr.init()
+        fits = []
+        for ep in range(2):
+            state, m = tr.train_step(state, tr.hyper, train.episode_key(0, ep))
+            fits.append(float(m.fitness_mean))
+        out[n] = (np.asarray(state.mean), fits, tr.mesh.devices.size)
+    assert out[1][2] == 1 and out[4][2] == 4
+    np.testing.assert_array_equal(out[1][0], out[4][0])
+    assert out[1][1] == out[4][1], (out[1][1], out[4][1])
+    assert np.any(out[4][0] != np.asarray(tr.x0)), "the table did not move"
+    print("SAME", out[4][1])
+""")
+
+
+def test_four_devices_train_exactly_like_one():
+    env = dict(os.environ)
+    env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") +
+                        " --xla_force_host_platform_device_count=4").strip()
+    r = subprocess.run([sys.executable, "-c", SCRIPT], capture_output=True, text=True,
+                       env=env, timeout=1200)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-4000:]
+    assert "SAME" in r.stdout
