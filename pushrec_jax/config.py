@@ -288,8 +288,8 @@ class TrainConfig:
     region_phases: int = 4             # walk phases sampled when env.walk is not stop
     shards: int = 0                    # chunks each episode's trials are cut into, a
                                        # multiple of the devices (0: one per device, the
-                                       # fastest); runs on 1 and D devices match bit for bit
-                                       # at equal shards >= 2 D (trial.evaluate_sharded)
+                                       # fastest); the trials on 1 and D devices match bit
+                                       # for bit at equal shards >= 2 D (evaluate_sharded)
 
     def validate(self) -> None:
         if self.init not in ("default", "zeros"):

@@ -154,10 +154,10 @@ def evaluate_sharded(env: PushRecoveryEnv, params_batch, pushes: Pushes,
     `shards` (a multiple of the device count; default: the device count) cuts the batch into
     that many equal chunks, each device running its chunks one after another (`lax.map`).
     XLA rounds the last bits of a vmapped trial differently at different batch sizes and
-    program shapes (about 5e-6 in a fitness), so runs on 1 and D devices agree bit for bit
-    only when they use the same `shards` and every device loops over at least two chunks
-    (shards >= 2 D: the same loop body on both); measured on 1 and 4 CPU devices
-    (tests/test_sharding.py). The default, one chunk per device, is the fastest.
+    program shapes (about 5e-6 in a fitness), so the trials on 1 and D devices agree bit
+    for bit only when they use the same `shards` and every device loops over at least two
+    chunks (shards >= 2 D: the same loop body on both); measured on 1 and 4 CPU devices.
+    The default, one chunk per device, is the fastest.
     """
     from jax.sharding import PartitionSpec as P
 
