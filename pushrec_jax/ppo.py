@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import csv
 import json
-import os
 import time
 
 import jax
@@ -179,22 +178,9 @@ def run(cfg, c: dict, out, progress: bool = True, figure: bool = True, robot=Non
         "seed": int(c["seed"]),
         "walk": cfg.env.walk,
         "parameters": mlp.n_params(learned),
-        "area_ns2": {k: round(float(np.mean(r.area_ns2)), 4) for k, r in regions.items()},
-        "area_ns2_by_phase": {k: [round(float(a), 4) for a in r.area_ns2]
-                              for k, r in regions.items()},
-        "region_phases": list(grid.phases),
-        "directions_deg": list(grid.directions_deg),
-        "max_impulse_ns": {k: np.round(r.max_impulse_ns.min(axis=0), 3).tolist()
-                           for k, r in regions.items()},
+        **train.region_summary(regions, grid),
         "params": str(out / "params.npz"),
     }
-    if figure:
-        from pushrec_jax import evaluate
-        evaluate.plot_regions(regions, out / "stability_region.png",
-                              title=f"Stability region ({cfg.env.walk}), PPO MLP, "
-                                    f"{summary['env_steps']:,} env steps")
-        summary["figure"] = str(out / "stability_region.png")
-    tmp = out / ".summary.json.tmp"
-    tmp.write_text(json.dumps(summary, indent=2))
-    os.replace(tmp, out / "summary.json")
-    return summary
+    return train.write_summary(out, summary, regions if figure else None,
+                               f"Stability region ({cfg.env.walk}), PPO MLP, "
+                               f"{summary['env_steps']:,} env steps")

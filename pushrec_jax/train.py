@@ -387,6 +387,17 @@ def finish(run: RunResult, out: str | os.PathLike, seed: int, figure: bool = Tru
         "device_kind": jax.devices()[0].device_kind,
         "seed": seed,
         "walk": cfg.env.walk,
+        **region_summary(regions, grid),
+        "params": str(out / "params.npz"),
+    }
+    return write_summary(out, summary, regions if figure else None,
+                         f"Stability region ({cfg.env.walk}), {len(rows)} episodes")
+
+
+def region_summary(regions: dict, grid: trial.Grid) -> dict:
+    """summary.json's region keys for named `trial.Region`s on `grid` (phase mean area,
+    per-phase areas, the worst phase's largest impulse per direction)."""
+    return {
         "area_ns2": {k: round(float(np.mean(r.area_ns2)), 4) for k, r in regions.items()},
         "area_ns2_by_phase": {k: [round(float(a), 4) for a in r.area_ns2]
                               for k, r in regions.items()},
@@ -394,12 +405,15 @@ def finish(run: RunResult, out: str | os.PathLike, seed: int, figure: bool = Tru
         "directions_deg": list(grid.directions_deg),
         "max_impulse_ns": {k: np.round(r.max_impulse_ns.min(axis=0), 3).tolist()
                            for k, r in regions.items()},
-        "params": str(out / "params.npz"),
     }
-    if figure:
+
+
+def write_summary(out: Path, summary: dict, regions: dict | None, title: str) -> dict:
+    """Draw `regions` (unless None) to out/stability_region.png and write summary.json
+    atomically; returns the summary (with "figure" when drawn)."""
+    if regions is not None:
         from pushrec_jax import evaluate
-        evaluate.plot_regions(regions, out / "stability_region.png",
-                              title=f"Stability region ({cfg.env.walk}), {len(rows)} episodes")
+        evaluate.plot_regions(regions, out / "stability_region.png", title=title)
         summary["figure"] = str(out / "stability_region.png")
     tmp = out / ".summary.json.tmp"
     tmp.write_text(json.dumps(summary, indent=2))
