@@ -43,8 +43,19 @@ def parse_args(argv):
                         "skip on a CPU)")
     p.add_argument("--skip", default="", metavar="PART[,PART]",
                    help="leave out parts: bare, trial, cpu, train_step")
+    p.add_argument("--set", action="append", default=[], metavar="a.b=value",
+                   help="config override for every part and the preset (repeatable), e.g. "
+                        "sim.dt_s=0.004")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     args = p.parse_args(argv)
+    from pushrec_jax import config as config_lib
+    from pushrec_jax import train
+
+    try:   # bad overrides fail here, before anything compiles
+        args.cfg = config_lib.apply_overrides(config_lib.Config(), args.set).validate()
+        train.preset_config("gpu", args.set)
+    except config_lib.ConfigError as e:
+        p.exit(2, f"bench: {e}\n")
     if args.sizes is not None:
         try:
             args.sizes = [int(s) for s in args.sizes.split(",")]
@@ -208,7 +219,7 @@ def main(argv=None) -> int:
     repeats = args.repeats or (2 if gpu else 1)
     preset_episodes = (100 if gpu else 0) if args.preset_episodes is None \
         else args.preset_episodes
-    cfg = config_lib.Config()
+    cfg = args.cfg
     robot = robot_lib.load(dt_s=cfg.sim.dt_s)
     t0 = time.perf_counter()
     env = PushRecoveryEnv(cfg, robot)
@@ -217,7 +228,8 @@ def main(argv=None) -> int:
     report = {"device": jax.devices()[0].device_kind, "backend": jax.default_backend(),
               "jax": jax.__version__, "host_cores": os.cpu_count(),
               "physics_steps_per_trial": n_steps, "dt_s": cfg.sim.dt_s,
-              "env_build_s": round(env_s, 2), "rows": [], "compile_s": {}}
+              "env_build_s": round(env_s, 2), "overrides": args.set, "rows": [],
+              "compile_s": {}}
     for n in sizes:
         row = {"size": n}
         if "bare" not in args.skip:
@@ -240,25 +252,31 @@ def main(argv=None) -> int:
                       cpu_rollout_worlds=worlds)
         _progress(args, f"MuJoCo C rollout: {sps:,.0f} steps/s on {nthread} threads")
     if "train_step" not in args.skip:
-        gcfg = train.preset_config("gpu")
+        gcfg = train.preset_config("gpu", args.set)
         if not gpu:   # the preset's table and optimiser at the smallest size's trials
             c = min(gcfg.es.candidates, sizes[0] // 2)
-            gcfg = train.preset_config("gpu", [f"es.candidates={c}",
-                                               f"es.trials={c * max(1, sizes[0] // c)}"])
+            gcfg = train.preset_config("gpu", args.set + [
+                f"es.candidates={c}", f"es.trials={c * max(1, sizes[0] // c)}"])
         c, warm, trials = train_step_compile(gcfg, robot)
         report["compile_s"]["train_step"] = round(c, 2)
         report["train_step"] = {"trials_per_episode": trials, "episode_s": round(warm, 3)}
         _progress(args, f"train_step: compile {c:.1f} s, episode {warm:.2f} s, {trials} trials")
     if preset_episodes:
         import tempfile
-        gcfg = train.preset_config("gpu", [f"train.episodes={preset_episodes}"])
+        gcfg = train.preset_config("gpu", args.set + [f"train.episodes={preset_episodes}"])
         with tempfile.TemporaryDirectory() as tmp:
             t0 = time.perf_counter()
             run = train.train(gcfg, tmp, progress=False, robot=robot)
             wall = time.perf_counter() - t0
+        import numpy as np
+        walls = np.array([r["wall_s"] for r in run.rows])
         report["preset"] = {"name": "gpu", "episodes": preset_episodes,
                             "trials_per_episode": run.trainer.trials_per_episode,
-                            "wall_s": round(wall, 2), "first_episode_s": round(run.compile_s, 2)}
+                            "wall_s": round(wall, 2),
+                            "build_s": round(float(walls[0] - run.compile_s), 2),
+                            "first_episode_s": round(run.compile_s, 2),
+                            "episode_s": round(float(np.median(np.diff(walls))), 3)
+                            if len(walls) > 1 else None}
         _progress(args, f"gpu preset: {preset_episodes} episodes in {wall:.1f} s")
     report["peak_device_bytes"] = peak_device_bytes()
     report["peak_host_rss_bytes"] = peak_host_rss_bytes()

@@ -62,6 +62,11 @@ def parse_args(argv):
     return args, ppo_cfg, cfg, out
 
 
+# Config overrides of each preset, before the user's: the same physics as the ES preset of
+# the same name (train.PRESETS["gpu"] runs at dt 0.004 s).
+CONFIG_PRESETS = {"quick": [], "gpu": ["sim.dt_s=0.004"]}
+
+
 def build_config(preset: str, overrides):
     """(ppo dict, Config): the preset, then `ppo.*` and Config overrides; validated."""
     from pushrec_jax import config as config_lib
@@ -80,7 +85,8 @@ def build_config(preset: str, overrides):
             ppo_cfg[name] = _parse_like(PPO_DEFAULTS[name], value, key)
         else:
             rest.append(o)
-    cfg = config_lib.apply_overrides(config_lib.Config(), ["push.like_es=true", *rest])
+    cfg = config_lib.apply_overrides(config_lib.Config(), ["push.like_es=true",
+                                                           *CONFIG_PRESETS[preset], *rest])
     cfg = cfg.validate()
     _check_ppo(ppo_cfg)
     return ppo_cfg, cfg

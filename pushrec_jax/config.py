@@ -98,7 +98,12 @@ class WalkConfig:
     vy_limits: tuple[float, float] = (-0.05, 0.05)    # m/s  raised to reach the paper's
     vyaw_limits: tuple[float, float] = (-0.5, 0.5)    # rad/s 12 cm/s)
     aux_limit_m: float = 0.03       # |torso displacement| from p_aux is capped here
-    capture_max_step_m: float = 0.10    # capture step: at most this far ahead / behind
+    # A capture step is quicker than a walk step: the capture point runs away from the pivot
+    # as e^{t/τ}, so landing sooner needs a shorter step. Standing region of the default
+    # table (16 x 8 grid to 3.2 N s): 6.25 N^2 s^2 at 0.25 s, 7.78 at 0.22, 7.29 at 0.18,
+    # 7.16 at 0.14 (docs/RECOVERY.md). None: t_step_s.
+    capture_t_step_s: float | None = 0.22
+    capture_max_step_m: float = 0.15    # capture step: at most this far ahead / behind
     capture_min_width_m: float = 0.07   # and this wide from the support foot (no crossing:
     capture_max_width_m: float = 0.18   # the feet are 81 mm wide), at most this wide
     aux_return_hz: float = 1.0      # the p_aux displacement relaxes at this natural frequency
@@ -108,7 +113,7 @@ class WalkConfig:
                   "capture_max_step_m", "capture_min_width_m")
         if not self.capture_min_width_m < self.capture_max_width_m:
             raise ConfigError("walk: need capture_min_width_m < capture_max_width_m")
-        for n in ("body_height_m", "tau_s", "foot_y_m"):
+        for n in ("body_height_m", "tau_s", "foot_y_m", "capture_t_step_s"):
             if getattr(self, n) is not None:
                 _positive(self, n)
         if not 0.0 < self.ph1 < self.ph2 < 1.0:
@@ -164,7 +169,7 @@ class RecoveryConfig:
 
     p_aux_max_m: float = 0.03          # ankle: |p_aux| (half the foot is 64 mm)
     theta_target_max_rad: float = 0.5  # hip: |θ_target|
-    x_capture_max_m: float = 0.10      # step: |x_capture|
+    x_capture_max_m: float = 0.15      # step: |x_capture| (a 15 cm step: 0.6 leg length)
     hip_timeout_s: float = 0.3         # PS_hip = 1 at most this long
     hip_reach: float = 0.8             # ... or until the hip has moved this share of θ_target
     hip_return_s: float = 0.2          # then back to the initial angle over this time

@@ -89,6 +89,16 @@ class PushRecoveryEnv(Env):
         # small XLA compile each, 20 s more per env.)
         self._starts = jax.tree.map(np.asarray, jax.device_get(self._make_starts()))
 
+    def with_table(self, spec) -> "PushRecoveryEnv":
+        """This env (model, start states) with another table discretisation `spec`: the
+        table is read only by the policy, so nothing is rebuilt."""
+        import copy
+        import dataclasses
+
+        other = copy.copy(self)
+        other.cfg = dataclasses.replace(self.cfg, table=spec).validate()
+        return other
+
     # --- Brax interface ---------------------------------------------------------------
     @property
     def observation_size(self) -> int:
@@ -178,7 +188,8 @@ class PushRecoveryEnv(Env):
         hip_q = jnp.stack([loop.reading.encoders[jnp.array([2, 8])].mean(),
                            loop.reading.encoders[jnp.array([1, 7])].mean()])
         rstate, inputs = recovery.step(self.cfg.recovery, carry.recovery, action, hip_q,
-                                       loop.walk, carry.ws, self.dt)
+                                       loop.walk, carry.ws, self.dt,
+                                       recovery.falling_y(loop.obs, self.params.tau))
         key, sub = jax.random.split(carry.key)
         # Nominal trials skip the model edit altogether (the same program as before).
         variation = carry.variation if self.cfg.randomize.enabled else None

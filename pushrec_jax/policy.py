@@ -72,7 +72,7 @@ def default_table(spec: TableSpec) -> TableParams:
     ankle: p_aux follows the torso tilt and its rate, like a PD on the inverted pendulum;
     hip: off (see below);
     step: a capture step once the tilt rate passes 1.0 rad/s (3 cm sagittal, 8 cm lateral
-          punch), x_capture ~ ω · z_CoM · τ
+          punch, at most 15 cm), x_capture ~ ω · z_CoM · τ
     (eq. 6 with the CoM speed estimated from the tilt rate).
     """
     p = np.zeros((4, N_CTRL, N_CHAN, N_IN), np.float32)   # (param, controller, channel, input)
@@ -85,7 +85,7 @@ def default_table(spec: TableSpec) -> TableParams:
     # hip: off. A bang-bang torso bend (0.3 rad past 0.6 rad/s) made frontal and backward
     # pushes fall at 0.6 N s instead of 1.0 (docs/RECOVERY.md); learning may find better.
     # step
-    p[db, step, :, gyro], p[punch, step, :, gyro], p[sat, step, :, gyro] = 1.0, 0.03, 0.1
+    p[db, step, :, gyro], p[punch, step, :, gyro], p[sat, step, :, gyro] = 1.0, 0.03, 0.15
     p[gain, step, :, gyro] = 0.05
     # Sideways the swing foot must also clear the stance width: a larger punch there lifts
     # the largest lateral push survived standing from 1.4 (the bare walk's, and 6 cm's once

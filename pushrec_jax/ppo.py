@@ -64,9 +64,10 @@ def wrap_for_training(env, episode_length=1000, action_repeat=1, randomization_f
     return RedrawPushWrapper(EpisodeWrapper(VmapWrapper(env), episode_length, action_repeat))
 
 
-def train_policy(env: PushRecoveryEnv, c: dict, progress_fn=None):
+def train_policy(env: PushRecoveryEnv, c: dict, progress_fn=None, params_fn=None):
     """Brax PPO with the settings `c` (train_ppo.PPO_DEFAULTS keys) ->
-    (mlp.MLPPolicy, make_policy, brax params)."""
+    (mlp.MLPPolicy, make_policy, brax params). `params_fn(step, policy)` sees the
+    deterministic policy at every evaluation."""
     import functools
 
     from brax.training.agents.ppo import networks as ppo_networks
@@ -89,7 +90,9 @@ def train_policy(env: PushRecoveryEnv, c: dict, progress_fn=None):
         learning_rate=float(c["learning_rate"]), entropy_cost=float(c["entropy_cost"]),
         discounting=float(c["discounting"]), reward_scaling=float(c["reward_scaling"]),
         normalize_observations=True, network_factory=factory, seed=int(c["seed"]),
-        wrap_env_fn=wrap_for_training, progress_fn=progress_fn or (lambda *_: None))
+        wrap_env_fn=wrap_for_training, progress_fn=progress_fn or (lambda *_: None),
+        policy_params_fn=(lambda step, _, p: params_fn(int(step), mlp.from_brax(p[0], p[1])))
+        if params_fn else (lambda *_: None))
     return mlp.from_brax(params[0], params[1]), make_policy, params
 
 
@@ -136,7 +139,11 @@ def run(cfg, c: dict, out, progress: bool = True, figure: bool = True, robot=Non
                             falls=f"{row['eval_fall_rate']:.0%}")
 
     try:
-        learned, _, _ = train_policy(env, c, on_eval)
+        # The policy at every evaluation, exported: the region-against-budget curves.
+        def snapshot(step, pol):
+            export.save(out / "snapshots" / f"step_{step:010d}.npz", cfg, env.robot, pol)
+
+        learned, _, _ = train_policy(env, c, on_eval, snapshot)
     finally:
         fj.close()
         fc.close()

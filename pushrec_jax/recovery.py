@@ -65,12 +65,20 @@ def choose_swing_leg(ws, support, fall_y):
     return (1 - pivot).astype(jnp.int32)
 
 
+def falling_y(obs, tau_s):
+    """The measured lateral fall, signed toward +y: the tilt τ seconds ahead,
+    θ_IMU + τ θ_gyro, of the lateral channel (minus roll: a roll about +x tips the top to -y)."""
+    return -(obs.theta_imu[0] + tau_s * obs.theta_gyro[0])
+
+
 def step(cfg: RecoveryConfig, state: RecoveryState, action: Action, hip_q, walk_state,
-         ws, dt_s) -> tuple[RecoveryState, walk_lib.WalkInputs]:
+         ws, dt_s, fall_y=0.0) -> tuple[RecoveryState, walk_lib.WalkInputs]:
     """One control tick: the strategies' phases and the walk inputs they produce.
 
     hip_q (2,): measured hip pitch and roll (mean of both legs, from the encoders), rad.
     walk_state / ws: the walk as it stands before this tick's walk step.
+    fall_y: the measured lateral fall (`falling_y`), for the pivot foot of a capture step
+    whose x_capture has no lateral part (a push from ahead or behind and to one side).
     """
     # --- hip: bang-bang with two phases ---------------------------------------------------
     fire = (state.hip_phase == IDLE) & (action.theta_target != 0.0)
@@ -91,8 +99,8 @@ def step(cfg: RecoveryConfig, state: RecoveryState, action: Action, hip_q, walk_
 
     # --- step: capture point override -----------------------------------------------------
     step_fire = ~state.ps_step & jnp.any(action.x_capture != 0.0)
-    leg = jnp.where(step_fire, choose_swing_leg(ws, walk_state.support, action.x_capture[1]),
-                    state.swing_leg)
+    side = jnp.where(action.x_capture[1] != 0.0, action.x_capture[1], fall_y)
+    leg = jnp.where(step_fire, choose_swing_leg(ws, walk_state.support, side), state.swing_leg)
     target_step = jnp.where(step_fire, action.x_capture, state.step_target)
     on_step = walk_state.overridden & walk_state.active
     started = state.step_started | (state.ps_step & on_step)

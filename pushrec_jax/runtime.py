@@ -142,6 +142,7 @@ class Controller:
         self.level_swing = bool(rec["level_swing"])
         self.filter_tau_s = float(ex.sensors["filter_tau_s"])
         self.control_hz = float(ex.control_hz)
+        self.tau_s = float(ex.walk_tau_s)   # the LIPM time constant (recovery.falling_y)
         self.reset()
 
     @classmethod
@@ -208,7 +209,7 @@ class Controller:
         pivot = support if ws in (DS1, SS) else (LEFT if fall_y > 0 else RIGHT)
         return 1 - pivot
 
-    def strategies(self, theta_target, x_capture, hip_q, phase: WalkPhase, dt_s):
+    def strategies(self, theta_target, x_capture, hip_q, phase: WalkPhase, dt_s, fall_y=0.0):
         """recovery.step: the phases and the walk inputs, from A and the measured hips."""
         fire = (self.hip_phase == IDLE) & (theta_target != 0.0)
         bend = HIP_SIGN * np.asarray(hip_q, np.float64)
@@ -227,7 +228,8 @@ class Controller:
 
         step_fire = (not self.ps_step) and bool(np.any(x_capture != 0.0))
         if step_fire:
-            self.swing_leg = self._swing_leg(phase.ws, phase.support, x_capture[1])
+            side = x_capture[1] if x_capture[1] != 0.0 else fall_y
+            self.swing_leg = self._swing_leg(phase.ws, phase.support, side)
             self.step_target = np.array(x_capture, np.float64)
         started = self.step_started or (self.ps_step and phase.on_capture_step)
         finished = self.ps_step and self.step_started and not phase.on_capture_step
@@ -249,8 +251,10 @@ class Controller:
                                                   self.ps_step)
         q = np.asarray(joint_angles, np.float64)
         hip_q = np.array([(q[2] + q[8]) / 2, (q[1] + q[7]) / 2])
+        # recovery.falling_y: the lateral tilt τ seconds ahead, toward +y.
+        fall_y = -(theta_imu[0] + np.float32(self.tau_s) * theta_gyro[0])
         pending, hip_offset, level, _ = self.strategies(theta_target, x_capture, hip_q,
-                                                        walk_phase, dt)
+                                                        walk_phase, dt, fall_y)
         return Output(p_aux, theta_target, x_capture, (self.hip_phase == GOING).astype(np.int64),
                       bool(self.ps_step), int(self.swing_leg), bool(pending),
                       self.step_target.copy(), hip_offset, self.swing_kp_scale, level,

@@ -48,7 +48,10 @@ PRESETS: dict[str, list[str]] = {
     "paper": ["es.algorithm=kohl_stone", "es.candidates=20", "es.trials=20",
               "es.sigma=0.3", "es.learning_rate=0.5", "train.episodes=100"],
     # Thousands of trials per episode on one accelerator: OpenES, the large table.
-    "gpu": ["table.imu_edges=[0.05,0.15]", "table.gyro_edges=[0.5,1.5]",
+    # dt 0.004 s (5 physics steps a tick): half the physics of 0.002 for the 3-minute
+    # budget; the standing region of none / default moves 0.00 / -0.55 N^2 s^2 (one grid
+    # step in 3 of 16 directions, docs/PERFORMANCE.md), and compare.py scores at 0.002.
+    "gpu": ["sim.dt_s=0.004", "table.imu_edges=[0.05,0.15]", "table.gyro_edges=[0.5,1.5]",
             "table.foot_edges=[0.05]", "table.use_ws=true", "table.use_ps_hip=true",
             "table.use_ps_step=true", "es.algorithm=openes", "es.candidates=512",
             "es.trials=4096", "es.sigma=0.2", "es.learning_rate=0.05",
@@ -109,8 +112,8 @@ class Trainer:
         if self.shards % n_dev:
             raise ConfigError(f"train.shards={self.shards} is not a multiple of the {n_dev} "
                               f"devices")
-        # Everything in and out of a step replicated on the mesh: one compilation whatever
-        # the inputs' placement (fresh, resumed from NumPy, or the last step's output).
+        # Shardings fixed in and out of every program: one compilation whatever the inputs'
+        # placement (fresh, resumed from NumPy, or the last step's output).
         rep = jax.sharding.NamedSharding(self.mesh, jax.sharding.PartitionSpec())
         self.replicated = rep
         e = cfg.es
@@ -121,10 +124,18 @@ class Trainer:
         self.x0, self.unravel = ravel_pytree(start)
         self.scale, self.lower, self.upper = (ravel_pytree(t)[0]
                                               for t in parameter_bounds(cfg))
-        self.train_step = jax.jit(self._train_step, in_shardings=rep, out_shardings=rep)
+        # One episode is three programs. The trials run on the whole mesh; the optimiser's
+        # maths (ask, tell) run on one device in programs that do not depend on the mesh,
+        # so they compile to the same code, and round alike, on any device count (inside
+        # one SPMD program XLA fused them differently on 1 and 4 devices: 4.5e-8 apart).
+        one = jax.sharding.SingleDeviceSharding(self.mesh.devices.flat[0])
+        self.one = one
+        self._ask = jax.jit(self._ask_fn, in_shardings=one, out_shardings=one)
+        self._trials = jax.jit(self._trials_fn, in_shardings=rep, out_shardings=rep)
+        self._tell = jax.jit(self._tell_fn, in_shardings=one, out_shardings=one)
         # K settings of (σ, learning rate) in lockstep: one program, the same pushes and
         # perturbation draws for every setting (common random numbers across the sweep).
-        self.sweep_step = jax.jit(jax.vmap(self._train_step, in_axes=(0, 0, None)),
+        self.sweep_step = jax.jit(jax.vmap(self._train_step_fn, in_axes=(0, 0, None)),
                                   in_shardings=rep, out_shardings=rep)
 
     @property
@@ -137,30 +148,51 @@ class Trainer:
                                   self.upper))
 
     def place(self, tree):
-        """`tree` replicated on the mesh, as `train_step` takes and returns it (a state made
-        elsewhere, e.g. loaded from a checkpoint, would otherwise compile it again)."""
-        return jax.device_put(tree, self.replicated)
+        """`tree` on the optimiser's device, as `train_step` takes and returns it (a state
+        made elsewhere, e.g. loaded from a checkpoint, would otherwise compile it again)."""
+        return jax.device_put(tree, self.one)
+
+    def compilations(self) -> int:
+        """Compilations of `train_step`'s programs so far (3 once it has run: ask, trials,
+        tell)."""
+        return sum(f._cache_size() for f in (self._ask, self._trials, self._tell))
 
     def table(self, state: es.ESState) -> policy.TableParams:
         return policy.project(self.unravel(state.mean))
 
-    def _train_step(self, state: es.ESState, hyper: es.ESHyper, key):
+    def train_step(self, state: es.ESState, hyper: es.ESHyper, key):
+        """One episode: (new state, EpisodeMetrics). Three jitted programs, each compiled
+        once: ask (one device), the trials (the mesh), tell (one device)."""
         k_ask, k_push = jax.random.split(key)
-        # Replicated, as everything outside the trials: XLA may otherwise split the ES
-        # maths over the mesh and sum in another order on another device count.
-        fix = lambda x: jax.lax.with_sharding_constraint(x, self.replicated)  # noqa: E731
-        cand = fix(es.ask(self.strategy, state, k_ask, hyper))            # (C, n)
-        tables = jax.vmap(self.unravel)(jnp.concatenate([cand, state.mean[None]]))
+        cand = self._ask(state, hyper, k_ask)
+        fit, fell = self._trials(jax.device_put((cand, state.mean), self.replicated), k_push)
+        return self._tell(state, cand, jax.device_put((fit, fell), self.one), hyper)
+
+    # The three stages as pure functions; `_train_step_fn` chains them in one program
+    # (sweep_step vmaps it over settings).
+    def _ask_fn(self, state, hyper, k_ask):
+        return es.ask(self.strategy, state, k_ask, hyper)               # (C, n)
+
+    def _trials_fn(self, cand_mean, k_push):
+        cand, mean = cand_mean
+        tables = jax.vmap(self.unravel)(jnp.concatenate([cand, mean[None]]))
         e = self.cfg.es
         pushes = trial.draw_pushes(self.env, k_push, e.pushes, e.impulse_min_ns,
                                    e.impulse_max_ns)
         res = trial.evaluate_sharded(self.env, tables, pushes, self.mesh,  # (C + 1, P)
                                      self.shards)
-        fit = fix(jnp.mean(res.fitness, axis=1))
-        fell = fix(jnp.mean(res.fell.astype(jnp.float32), axis=1))
-        new = jax.tree.map(fix, es.tell(self.strategy, state, cand, fit[:-1], hyper))
+        return res.fitness, res.fell.astype(jnp.float32)
+
+    def _tell_fn(self, state, cand, fit_fell, hyper):
+        fit, fell = (jnp.mean(x, axis=1) for x in fit_fell)
+        new = es.tell(self.strategy, state, cand, fit[:-1], hyper)
         return new, EpisodeMetrics(fit[-1], fell[-1], jnp.mean(fit[:-1]), jnp.max(fit[:-1]),
                                    jnp.mean(fell[:-1]))
+
+    def _train_step_fn(self, state, hyper, key):
+        k_ask, k_push = jax.random.split(key)
+        cand = self._ask_fn(state, hyper, k_ask)
+        return self._tell_fn(state, cand, self._trials_fn((cand, state.mean), k_push), hyper)
 
 
 def episode_key(seed: int, episode: int):
@@ -281,6 +313,10 @@ def train(cfg: Config, out: str | os.PathLike, seed: int = 0, resume: bool = Fal
             done = ep + 1
             if done % cfg.train.checkpoint_every == 0 or done == end:
                 checkpoint.save(ckpt, state, done, cfg_json)
+                # The table as it stood, exported (stability_region.py --params takes it):
+                # what the region-against-budget curves are drawn from.
+                export.save(out / "snapshots" / f"episode_{done:04d}.npz", cfg,
+                            trainer.env.robot, trainer.table(state))
     if bar is not None:
         bar.close()
     return RunResult(trainer, state, rows, time.perf_counter() - t_start, compile_s)
@@ -310,9 +346,10 @@ def sweep(trainer: Trainer, sigmas, learning_rates, episodes: int, seed: int = 0
     if not (isinstance(episodes, int) and episodes >= 1):
         raise ConfigError(f"sweep: episodes must be a positive integer, got {episodes!r}")
     hypers = es.ESHyper(jnp.asarray(sig), jnp.asarray(lr))
-    state = trainer.place(jax.vmap(lambda h: es.init(trainer.strategy, trainer.x0, h,
-                                                     trainer.scale, trainer.lower,
-                                                     trainer.upper))(hypers))
+    state = jax.device_put(jax.vmap(lambda h: es.init(trainer.strategy, trainer.x0, h,
+                                                      trainer.scale, trainer.lower,
+                                                      trainer.upper))(hypers),
+                           trainer.replicated)
     rows: list[list[dict]] = [[] for _ in sig]
     n_trials = sig.size * (trainer.trials_per_episode + trainer.cfg.es.pushes)
     t_start = time.perf_counter()
@@ -357,7 +394,8 @@ def finish(run: RunResult, out: str | os.PathLike, seed: int, figure: bool = Tru
     tables = {"none": policy.zeros(cfg.table), "default": policy.default_table(cfg.table),
               "learned": learned}
     grid = region_grid(cfg, trainer.env)
-    batch = jax.tree.map(lambda *x: jnp.stack(x), *tables.values())
+    batch = jax.device_put(jax.tree.map(lambda *x: jnp.stack(x), *tables.values()),
+                           trainer.replicated)
     t0 = time.perf_counter()
     sharded = jax.jit(lambda p, q: trial.evaluate_sharded(trainer.env, p, q, trainer.mesh,
                                                           trainer.shards))

@@ -45,6 +45,7 @@ class WalkParams(NamedTuple):
     """Numbers of the walk, all traced (a sweep over them does not recompile)."""
 
     t_step: jnp.ndarray
+    capture_t_step: jnp.ndarray  # duration of a capture (overridden) step
     ph1: jnp.ndarray
     ph2: jnp.ndarray
     step_height: jnp.ndarray
@@ -82,6 +83,8 @@ def walk_params(cfg: WalkConfig, spec: RobotSpec) -> WalkParams:
     f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
     return WalkParams(
         t_step=f32(cfg.t_step_s),
+        capture_t_step=f32(cfg.t_step_s if cfg.capture_t_step_s is None
+                           else cfg.capture_t_step_s),
         ph1=f32(cfg.ph1),
         ph2=f32(cfg.ph2),
         step_height=f32(cfg.step_height_m),
@@ -156,6 +159,7 @@ class WalkState(NamedTuple):
     overridden: jnp.ndarray    # bool: this step goes to an override target
     swing_kp: jnp.ndarray      # servo gain scale of this step's swing leg in SS
     t: jnp.ndarray             # time into the current step, s
+    t_step: jnp.ndarray        # the current step's duration, s (a capture step's may be shorter)
     support: jnp.ndarray       # int: support leg of the current step
     feet: jnp.ndarray          # (2, 3) foot poses (x, y, yaw) at the step's start, walk frame
     swing_end: jnp.ndarray     # (3,) where the swing foot lands
@@ -223,11 +227,12 @@ def _landing(p: WalkParams, feet, body, support, velocity, inputs, use_override)
     return swing_end, torso_end, zmp_point
 
 
-def _plan_step(p: WalkParams, feet, body, support, velocity, inputs, use_override):
-    """A new step from its start: landing, body end pose, the step's ZMP and LIPM solution."""
+def _plan_step(p: WalkParams, feet, body, support, velocity, inputs, use_override, t_step):
+    """A new step of `t_step` s from its start: landing, body end pose, the step's ZMP and
+    LIPM solution."""
     swing_end, torso_end, zmp_point = _landing(p, feet, body, support, velocity, inputs,
                                                use_override)
-    step = lipm.step_from_phases(body[:2], zmp_point, torso_end[:2], p.t_step, p.ph1, p.ph2)
+    step = lipm.step_from_phases(body[:2], zmp_point, torso_end[:2], t_step, p.ph1, p.ph2)
     return swing_end, torso_end, step, lipm.solve_torso(step, p.tau)
 
 
@@ -240,7 +245,8 @@ def initial_state(p: WalkParams) -> WalkState:
     return WalkState(
         active=jnp.asarray(False), closing=jnp.asarray(False), overridden=jnp.asarray(False),
         swing_kp=jnp.float32(1.0),
-        t=jnp.float32(0.0), support=jnp.asarray(RIGHT, jnp.int32), feet=feet,
+        t=jnp.float32(0.0), t_step=p.t_step, support=jnp.asarray(RIGHT, jnp.int32),
+        feet=feet,
         swing_end=feet[LEFT], torso_start=body, torso_end=body, zmp=step,
         coeffs=lipm.solve_torso(step, p.tau), velocity=jnp.zeros(3),
         aux_disp=z2, aux_vel=z2)
@@ -269,7 +275,7 @@ def walk_step(p: WalkParams, state: WalkState, command: WalkCommand, inputs: Wal
 
     # --- step boundary: land the swing foot, then stop or plan the next step -------------
     t = state.t + dt_s
-    ended = state.active & (t >= p.t_step)
+    ended = state.active & (t >= state.t_step)
     landed = jnp.where(state.support == RIGHT, jnp.stack([state.swing_end, state.feet[RIGHT]]),
                        jnp.stack([state.feet[LEFT], state.swing_end]))
     feet = jnp.where(ended, landed, state.feet)
@@ -284,14 +290,18 @@ def walk_step(p: WalkParams, state: WalkState, command: WalkCommand, inputs: Wal
     # The first step from STOP and a closing step go nowhere: they shift the weight or bring
     # the feet together. An override step from STOP moves only by its target.
     v_plan = jnp.where(from_stop | ~walk, 0.0, velocity)
-    plan = _plan_step(p, feet, body_now, support, v_plan, inputs, override)
+    # A capture step may be quicker than the walk's (walk.capture_t_step_s): the capture
+    # point runs away as e^{t/τ}, so every 0.05 s less before touchdown is 25 % less to cover.
+    t_step_new = jnp.where(override, p.capture_t_step, p.t_step)
+    plan = _plan_step(p, feet, body_now, support, v_plan, inputs, override, t_step_new)
     keep = lambda new, old: jnp.where(start, new, old)  # noqa: E731
     new_state = WalkState(
         active=(state.active & ~stop_now) | start,
         closing=keep(~walk & ~override, state.closing),
         overridden=keep(override, state.overridden),
         swing_kp=keep(jnp.where(override, inputs.swing_kp_scale, 1.0), state.swing_kp),
-        t=jnp.where(start, jnp.where(ended, t - p.t_step, 0.0), jnp.where(ended, 0.0, t)),
+        t=jnp.where(start, jnp.where(ended, t - state.t_step, 0.0), jnp.where(ended, 0.0, t)),
+        t_step=keep(t_step_new, state.t_step),
         support=keep(support, state.support),
         feet=feet,
         swing_end=keep(plan[0], state.swing_end),
@@ -305,7 +315,7 @@ def walk_step(p: WalkParams, state: WalkState, command: WalkCommand, inputs: Wal
     # A capture step arriving before the swing foot has landed retargets it at once (the
     # support foot, the pivot, stays down); the torso re-plans from where it is now.
     s = new_state
-    ph_now = s.t / p.t_step
+    ph_now = s.t / s.t_step
     retarget = (override & s.active & ~start & ~s.overridden & (ph_now < p.ph2)
                 & ((inputs.swing_leg < 0) | (inputs.swing_leg == 1 - s.support)))
     x_now, _, _ = lipm.torso_at(s.t, s.zmp, s.coeffs, p.tau)
@@ -324,7 +334,7 @@ def walk_step(p: WalkParams, state: WalkState, command: WalkCommand, inputs: Wal
         zmp=lipm.StepZmp(*[re(a, b) for a, b in zip(zmp_r, s.zmp)]),
         coeffs=lipm.TorsoCoeffs(*[re(a, b) for a, b in zip(coeffs_r, s.coeffs)]))
     t_in = jnp.where(s.active, s.t, 0.0)
-    ph = t_in / p.t_step
+    ph = t_in / s.t_step
 
     # --- body point: the LIPM solution, or the feet midpoint in STOP ----------------------
     x_lipm, _, _ = lipm.torso_at(t_in, s.zmp, s.coeffs, p.tau)

@@ -96,7 +96,8 @@ def test_strategies_match_recovery_step_on_random_sequences(robot, tmp_path):
     cfg = config_lib.Config()
     ctl = _controller(robot, tmp_path, cfg, policy.default_table(cfg.table))
     rng = np.random.default_rng(2)
-    step = jax.jit(lambda s, a, q, w, ws: recovery.step(cfg.recovery, s, a, q, w, ws, 0.02))
+    step = jax.jit(lambda s, a, q, w, ws, fy: recovery.step(cfg.recovery, s, a, q, w, ws,
+                                                             0.02, fy))
     state = recovery.initial_state()
     hip_q = np.zeros(2)
     for _ in range(300):
@@ -107,10 +108,11 @@ def test_strategies_match_recovery_step_on_random_sequences(robot, tmp_path):
                                   bool(rng.random() < 0.4))
         walk = _Walk(jnp.asarray(phase.support), jnp.asarray(phase.on_capture_step),
                      jnp.asarray(True))
-        state, inputs = step(state, a, jnp.asarray(hip_q, jnp.float32), walk, phase.ws)
+        fall_y = np.float32(rng.normal())      # the measured lateral fall (falling_y)
+        state, inputs = step(state, a, jnp.asarray(hip_q, jnp.float32), walk, phase.ws, fall_y)
         pending, hip_offset, level, _ = ctl.strategies(
             np.asarray(a.theta_target), np.asarray(a.x_capture), hip_q.astype(np.float32),
-            phase, 0.02)
+            phase, 0.02, fall_y)
         assert pending == bool(inputs.step_override)
         assert ctl.ps_step == bool(state.ps_step) and ctl.swing_leg == int(state.swing_leg)
         np.testing.assert_array_equal(ctl.hip_phase, np.asarray(state.hip_phase))

@@ -35,7 +35,7 @@ def full_run(trainer, tiny_cfg, tmp_path_factory):
 
 def test_train_step_compiles_once_and_moves_the_table(full_run, trainer):
     out, run = full_run
-    assert trainer.train_step._cache_size() == 1          # 4 episodes, one compilation
+    assert trainer.compilations() == 3   # 4 episodes; ask, trials, tell once each
     assert len(run.rows) == 4
     x = np.asarray(run.state.mean)
     assert np.all(np.isfinite(x)) and not np.allclose(x, np.asarray(trainer.x0))
@@ -58,7 +58,7 @@ def test_resume_matches_an_uninterrupted_run(full_run, trainer, tiny_cfg, tmp_pa
                        trainer=trainer)
     np.testing.assert_array_equal(np.asarray(rest.state.mean), np.asarray(run.state.mean))
     assert [r["episode"] for r in rest.rows] == [0, 1, 2, 3]
-    assert trainer.train_step._cache_size() == 1
+    assert trainer.compilations() == 3
     other = train.preset_config("quick", TINY + ["es.sigma=0.5"])
     with pytest.raises(checkpoint.CheckpointError, match="another config"):
         train.train(other, tmp_path, seed=3, resume=True, progress=False)
