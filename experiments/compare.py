@@ -4,7 +4,8 @@
         --run es_paper=runs/paper --mujoco --figure docs/figures/es_vs_ppo.png --json
 
 Each --run LABEL=DIR names a run folder of `train_es.py` or `train_ppo.py` (its
-`params.npz`, `summary.json` and `snapshots/`). On the nominal model, for every run:
+`params.npz`, `summary.json` and `snapshots/`); --curve LABEL=DIR one whose snapshots alone
+are scored (a run cut short). On the nominal model, for every run:
 - the standing stability region of every snapshot, against the environment steps (control
   ticks) trained on when it was taken: the region-against-budget curve (the figure);
 - for the final policy: the region standing and walking forward (`env.walk_vx`, 4 phases),
@@ -34,35 +35,51 @@ FIXED_NS = (1.0, 1.5, 2.0)
 def parse(argv):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--run", action="append", default=[], metavar="LABEL=DIR", required=True)
+    p.add_argument("--curve", action="append", default=[], metavar="LABEL=DIR",
+                   help="a run folder scored for its snapshots only (e.g. one cut short: "
+                        "no params.npz or summary.json)")
     p.add_argument("--directions", type=int, default=16)
     p.add_argument("--max-ns", type=float, default=3.0)
     p.add_argument("--magnitudes", type=int, default=15)
     p.add_argument("--phases", type=int, default=4, help="walk phases walking forward")
-    p.add_argument("--mujoco", action="store_true", help="also the region in MuJoCo C")
+    p.add_argument("--mujoco", default="", metavar="LABEL[,LABEL]",
+                   help="also the standing region in MuJoCo C of these policies (run labels, "
+                        "none, default; 'all')")
+    p.add_argument("--every", type=int, default=1,
+                   help="score every k-th snapshot of each run (the last is always scored)")
     p.add_argument("--figure", default=None, metavar="PATH.png")
     p.add_argument("--out", default=None, metavar="PATH.json", help="write the report here")
     p.add_argument("--json", action="store_true")
     args = p.parse_args(argv)
-    runs = {}
-    for item in args.run:
+    runs, curves_only = {}, {}
+    for item, final in [(r, True) for r in args.run] + [(c, False) for c in args.curve]:
         label, sep, d = item.partition("=")
         if not sep or not label:
-            p.exit(2, f"compare: --run wants LABEL=DIR, got {item!r}\n")
-        if label in runs or label in ("none", "default"):
+            p.exit(2, f"compare: --run / --curve want LABEL=DIR, got {item!r}\n")
+        if label in runs or label in curves_only or label in ("none", "default"):
             p.exit(2, f"compare: run label {label!r} used twice (none, default are taken)\n")
         d = Path(d)
-        for f in ("params.npz", "summary.json", "config.json"):
+        for f in ("params.npz", "summary.json", "config.json") if final else ("config.json",):
             if not (d / f).is_file():
                 p.exit(2, f"compare: {d}: no {f} (not a finished run of train_es.py or "
                           f"train_ppo.py)\n")
-        runs[label] = d
+        if not final and not list((d / "snapshots").glob("*.npz")):
+            p.exit(2, f"compare: {d}: no snapshots/*.npz to draw a curve from\n")
+        (runs if final else curves_only)[label] = d
     if args.directions < 16 or args.magnitudes < 2 or not args.max_ns > 0 or args.phases < 1:
         p.exit(2, "compare: need --directions >= 16, --magnitudes >= 2, --max-ns > 0, "
                   "--phases >= 1\n")
     for f in (args.figure, args.out):
         if f and not Path(f).parent.is_dir():
             p.exit(2, f"compare: {f}: no such folder\n")
-    args.runs = runs
+    labels = ["none", "default", *runs]
+    args.mujoco = labels if args.mujoco == "all" else [m for m in args.mujoco.split(",") if m]
+    unknown = [m for m in args.mujoco if m not in labels]
+    if unknown:
+        p.exit(2, f"compare: --mujoco {unknown}: not a run label (have {', '.join(labels)})\n")
+    if args.every < 1:
+        p.exit(2, f"compare: --every must be >= 1, got {args.every}\n")
+    args.runs, args.curves_only = runs, curves_only
     return args
 
 
@@ -106,7 +123,11 @@ def main(argv=None) -> int:
     # Every policy to score, grouped by what it compiles to: (kind, table spec).
     finals = {"none": ("none", None), "default": ("default", None)}
     finals.update({k: (str(d / "params.npz"), d) for k, d in args.runs.items()})
-    snaps = {k: sorted((d / "snapshots").glob("*.npz")) for k, d in args.runs.items()}
+    snaps = {}
+    for k, d in {**args.runs, **args.curves_only}.items():
+        ss = sorted((d / "snapshots").glob("*.npz"))
+        snaps[k] = [s for i, s in enumerate(ss) if i % args.every == args.every - 1
+                    or i == len(ss) - 1]
 
     def load(name):
         pol, spec = evaluate.named_table(name, base.table, robot)
@@ -163,6 +184,8 @@ def main(argv=None) -> int:
         t1 = time.perf_counter()
         for row in rows:
             k = row["policy"]
+            if k not in args.mujoco:
+                continue
             name = finals[k][0]
             if name == "none":
                 ctl = None                                  # the bare walk
@@ -181,10 +204,16 @@ def main(argv=None) -> int:
     else:
         mujoco_s = 0.0
 
-    curves = {k: {"env_steps": [budget(args.runs[k], s) for s in ss],
-                  "area_stand_ns2": [round(float(stand[(k, i)].area_ns2.mean()), 3)
-                                     for i in range(len(ss))]}
-              for k, ss in snaps.items()}
+    curves = {}
+    dirs = {**args.runs, **args.curves_only}
+    for k, ss in snaps.items():
+        steps = [budget(dirs[k], s) for s in ss]
+        area = [round(float(stand[(k, i)].area_ns2.mean()), 3) for i in range(len(ss))]
+        c = json.loads((dirs[k] / "config.json").read_text())
+        if "train" in c:    # an ES run: its starting table at 0 steps
+            start = "default" if c["train"]["init"] == "default" else "none"
+            steps, area = [0] + steps, [round(float(stand[start].area_ns2.mean()), 3)] + area
+        curves[k] = {"env_steps": steps, "area_stand_ns2": area}
     report = {"device": jax.devices()[0].device_kind, "backend": jax.default_backend(),
               "grid": {"directions": args.directions, "max_ns": args.max_ns,
                        "magnitudes": args.magnitudes, "phases_forward": args.phases},
@@ -223,7 +252,7 @@ def plot(report: dict, path: str) -> None:
     ax.set_xscale("log")
     ax.set_xlabel("environment steps trained on (control ticks)")
     ax.set_ylabel("stability region standing (N² s²)")
-    ax.set_title(f"Region against training budget ({report['device']})")
+    ax.set_title(f"Region against training budget (scored on {report['device']})")
     ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=120)

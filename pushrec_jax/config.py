@@ -253,6 +253,10 @@ class ESConfig:
     optimizer: str = "sgd"             # sgd | adam
     impulse_min_ns: float = 0.8        # training pushes: |J| uniform in [min, max], any
     impulse_max_ns: float = 2.2        # direction, at push.time_s (and any walk phase)
+    # The controllers whose table entries the optimiser changes; the others keep their
+    # starting values (the default table's hip is off: perturbing it away from its bound
+    # only ever turns it on, see docs/TRAINING.md).
+    learn: tuple[str, ...] = ("ankle", "hip", "step")
 
     @property
     def pushes(self) -> int:
@@ -275,6 +279,11 @@ class ESConfig:
                               f"es.candidates={self.candidates} (every candidate faces the "
                               f"same pushes)")
         _positive(self, "sigma", "learning_rate", "impulse_max_ns")
+        known = ("ankle", "hip", "step")
+        if not self.learn or any(c not in known for c in self.learn) \
+                or len(set(self.learn)) != len(self.learn):
+            raise ConfigError(f"es.learn must be a non-empty list of distinct controllers from "
+                              f"{list(known)}, got {list(self.learn)!r}")
         if not (0 <= self.impulse_min_ns <= self.impulse_max_ns):
             raise ConfigError(f"es: need 0 <= impulse_min_ns <= impulse_max_ns, got "
                               f"{self.impulse_min_ns!r}, {self.impulse_max_ns!r}")

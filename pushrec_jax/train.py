@@ -124,6 +124,14 @@ class Trainer:
         self.x0, self.unravel = ravel_pytree(start)
         self.scale, self.lower, self.upper = (ravel_pytree(t)[0]
                                               for t in parameter_bounds(cfg))
+        # Controllers left out of es.learn are held at their start: lower = upper = x0.
+        held = np.zeros(policy.shape(cfg.table), bool)
+        for i, c in enumerate(policy.CONTROLLERS):
+            if c not in e.learn:
+                held[..., i, :, :] = True
+        held = ravel_pytree(policy.TableParams(*(jnp.asarray(held),) * 4))[0]
+        self.lower = jnp.where(held, self.x0, self.lower)
+        self.upper = jnp.where(held, self.x0, self.upper)
         # One episode is three programs. The trials run on the whole mesh; the optimiser's
         # maths (ask, tell) run on one device in programs that do not depend on the mesh,
         # so they compile to the same code, and round alike, on any device count (inside

@@ -87,9 +87,10 @@ def test_default_table_signatures_ankle_and_step(env, run_trials):
         offset = tr.soles[k, 0, :, :2] - tr.feet[k, 0, :, :2]
         planned = tr.swing_end[k, start + 1, :2] + offset[swing]
         landed = tr.soles[k, end + 1, swing, :2]
-        # Lands within 2 cm of its capture point (measured: 1.3 cm from behind, 1.6 cm
-        # sideways, where the support foot rolls onto its edge).
-        assert np.linalg.norm(landed - planned) < 0.02, (k, landed, planned)
+        # Lands within 2.5 cm of its capture point (sideways, where the support foot rolls
+        # onto its edge: 1.6 cm with a 0.28 s capture step, 2.1 cm with the quicker 0.22 s
+        # one, whose swing servos lag further behind their target).
+        assert np.linalg.norm(landed - planned) < 0.025, (k, landed, planned)
         # The pivot foot stayed put while the other one stepped. (Pushed from behind it rocks
         # onto its toe, which carries the sole point up to 6 mm sideways: measured 5.7 mm.)
         pivot_move = np.abs(tr.soles[k, start:end, pivot, :2] - tr.soles[k, start, pivot, :2])

@@ -7,8 +7,9 @@ import zipfile
 import jax
 import numpy as np
 import pytest
+from jax.flatten_util import ravel_pytree
 
-from pushrec_jax import checkpoint, export, policy, train, trial
+from pushrec_jax import checkpoint, es, export, policy, train, trial
 from pushrec_jax import config as config_lib
 from pushrec_jax.config import ConfigError
 
@@ -187,3 +188,18 @@ def test_cli_bad_input_exits_2_with_one_line(argv, message, capsys):
 def test_unknown_preset_is_a_config_error():
     with pytest.raises(ConfigError, match="unknown preset"):
         train.preset_config("nope")
+
+
+def test_controllers_left_out_of_es_learn_stay_put():
+    """es.learn=[ankle, step]: the hip's entries are held at their start in every candidate."""
+    cfg = train.preset_config("quick", TINY + ['es.learn=["ankle","step"]'])
+    tr = train.Trainer(cfg)
+    state = tr.init()
+    cand = np.asarray(jax.jit(lambda s, k: es.ask(tr.strategy, s, k, tr.hyper))(
+        state, jax.random.PRNGKey(0)))
+    hip = np.zeros(policy.shape(cfg.table), bool)
+    hip[..., 1, :, :] = True
+    held = np.asarray(ravel_pytree(policy.TableParams(*(hip,) * 4))[0])
+    x0 = np.asarray(tr.x0)
+    np.testing.assert_array_equal(cand[:, held], np.broadcast_to(x0[held], cand[:, held].shape))
+    assert np.any(cand[:, ~held] != x0[~held])      # the others are perturbed
