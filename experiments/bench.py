@@ -134,7 +134,6 @@ def bare_physics(robot, n_worlds: int, n_steps: int, repeats: int):
 def push_trials(env, n_worlds: int, repeats: int):
     """(compile s, physics steps/s, trials/s) of full trials, CANDIDATES x pushes."""
     import jax
-    import jax.numpy as jnp
 
     from pushrec_jax import policy, trial
 
@@ -209,7 +208,6 @@ def main(argv=None) -> int:
         enable_compilation_cache()
     import jax
 
-    from pushrec_jax import config as config_lib
     from pushrec_jax import robot as robot_lib
     from pushrec_jax import train
     from pushrec_jax.env import PushRecoveryEnv

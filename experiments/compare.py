@@ -107,7 +107,7 @@ def main(argv=None) -> int:
     import jax.numpy as jnp
     import numpy as np
 
-    from pushrec_jax import evaluate, export, policy, runtime, trial
+    from pushrec_jax import evaluate, export, runtime, trial
     from pushrec_jax import config as config_lib
     from pushrec_jax import robot as robot_lib
     from pushrec_jax.env import PushRecoveryEnv
