@@ -130,8 +130,7 @@ def main(argv=None) -> int:
                     or i == len(ss) - 1]
 
     def load(name):
-        pol, spec = evaluate.named_table(name, base.table, robot)
-        return pol, spec
+        return evaluate.named_table(name, base.table, robot)     # (policy, table spec)
 
     def regions(walk, items):
         """items: list of (key, policy, spec) -> {key: Region}, one batch per kind/spec."""
@@ -159,8 +158,9 @@ def main(argv=None) -> int:
 
     mags = np.asarray(grids["stop"].magnitudes_ns)
     def fall_rate(reg, j):
+        """Share of falls at the grid magnitude nearest j, over directions (and phases)."""
         i = int(np.argmin(np.abs(mags - j)))
-        return round(float(1.0 - reg.survived[..., i].mean()), 3), round(float(mags[i]), 3)
+        return round(float(1.0 - reg.survived[..., i].mean()), 3)
 
     rows = []
     for k, (name, d) in finals.items():
@@ -174,8 +174,8 @@ def main(argv=None) -> int:
                "train_wall_s": s.get("wall_s"), "train_device": s.get("device_kind"),
                "env_steps": (budget(d, snaps[k][-1]) if d and snaps[k] else 0)}
         for j in FIXED_NS:
-            row[f"fall_stand_{j:g}"], _ = fall_rate(stand[k], j)
-            row[f"fall_forward_{j:g}"], _ = fall_rate(fwd[k], j)
+            row[f"fall_stand_{j:g}"] = fall_rate(stand[k], j)
+            row[f"fall_forward_{j:g}"] = fall_rate(fwd[k], j)
         rows.append(row)
 
     if args.mujoco:
