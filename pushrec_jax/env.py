@@ -87,7 +87,7 @@ class PushRecoveryEnv(Env):
         # minutes over the same values held as device arrays. (Not under
         # `ensure_compile_time_eval`: that runs the tick's constant maths op by op, one
         # small XLA compile each, 20 s more per env.)
-        self._starts = jax.tree.map(np.asarray, jax.device_get(self._make_starts()))
+        self._starts = _cached_starts(self)
 
     def with_table(self, spec) -> "PushRecoveryEnv":
         """This env (model, start states) with another table discretisation `spec`: the
@@ -240,6 +240,78 @@ class PushRecoveryEnv(Env):
 class _Start(NamedTuple):
     loop: rollout.Loop
     walk_ws: jnp.ndarray
+
+
+# Config sections that never reach the start states (the walk settles with no push, no
+# table, no optimiser and the nominal physics): a change to them keeps the cached states.
+_NOT_IN_STARTS = ("es", "train", "table", "push")
+
+
+def starts_cache_key(env: "PushRecoveryEnv") -> str:
+    """What the start states depend on, hashed: the compiled model (every number of it),
+    the config sections they read, this package's source, the JAX and MuJoCo versions and
+    the device kind (XLA rounds differently on each backend)."""
+    import hashlib
+    import json
+    from pathlib import Path
+
+    import mujoco
+
+    from pushrec_jax import config as config_lib
+
+    h = hashlib.sha256()
+    m = env.robot.model
+    buf = np.zeros(mujoco.mj_sizeModel(m), np.uint8)
+    mujoco.mj_saveModel(m, None, buf)
+    h.update(buf.tobytes())
+    cfg = {k: v for k, v in config_lib.to_dict(env.cfg).items() if k not in _NOT_IN_STARTS}
+    h.update(json.dumps(cfg, sort_keys=True).encode())
+    for src in sorted(Path(__file__).resolve().parent.glob("*.py")):
+        h.update(src.name.encode())
+        h.update(src.read_bytes())
+    dev = jax.devices()[0]
+    h.update(f"{jax.__version__} {mujoco.__version__} {dev.platform} {dev.device_kind}"
+             .encode())
+    return h.hexdigest()[:32]
+
+
+def _cached_starts(env: "PushRecoveryEnv"):
+    """The start states as NumPy, from the disk cache beside JAX's persistent compilation
+    cache when one is set (`jaxsetup.enable_compilation_cache`), else computed.
+
+    Computing them compiles an unbatched tick (about 25 s on a CPU, 50 s on an H100); the
+    cached file holds exactly the arrays that computing them gives, so a cached env is the
+    same env. Written atomically: concurrent processes (pytest workers) may race harmlessly.
+    """
+    import os
+    from pathlib import Path
+
+    where = jax.config.jax_compilation_cache_dir
+    path = None
+    if where:
+        path = Path(where).parent / "starts" / f"{starts_cache_key(env)}.npz"
+        if path.exists():
+            try:
+                with np.load(path) as z:
+                    leaves = [z[f"a{i}"] for i in range(len(z.files))]
+                template = jax.eval_shape(env._make_starts)
+                treedef = jax.tree.structure(template)
+                if treedef.num_leaves == len(leaves) and all(
+                        t.shape == x.shape and t.dtype == x.dtype
+                        for t, x in zip(jax.tree.leaves(template), leaves)):
+                    return jax.tree.unflatten(treedef, leaves)
+            except (OSError, ValueError, KeyError):
+                pass        # unreadable or stale: compute and overwrite
+    starts = jax.tree.map(np.asarray, jax.device_get(env._make_starts()))
+    if path is not None:
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_suffix(f".{os.getpid()}.tmp.npz")
+            np.savez(tmp, **{f"a{i}": x for i, x in enumerate(jax.tree.leaves(starts))})
+            os.replace(tmp, path)
+        except OSError:
+            pass            # a read-only cache only costs the next run the compile
+    return starts
 
 
 def push_impulse(magnitude_ns, direction_deg):

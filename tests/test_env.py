@@ -115,3 +115,30 @@ def test_hip_strategy_opposes_the_fall_then_returns(env, run_trials):
     assert ps[rise] == 1 and not ps[rise:].all()                      # 1 ... then 0
     fall_back = rise + int(np.argmax(ps[rise:] == 0))
     assert np.all(ps[rise:fall_back] == 1)
+
+
+def test_start_states_cache_gives_the_same_env(env, robot):
+    """The start states come back from the disk cache beside JAX's persistent cache
+    bit for bit; a corrupt file is recomputed and rewritten; the key follows what the
+    states depend on and nothing else."""
+    from pathlib import Path
+
+    where = Path(jax.config.jax_compilation_cache_dir).parent / "starts"
+    path = where / f"{env_lib.starts_cache_key(env)}.npz"
+    assert path.exists()
+    want = jax.tree.leaves(env.start_states())
+    again = env_lib.PushRecoveryEnv(env.cfg, robot)
+    assert all(np.array_equal(a, b) for a, b in zip(want, jax.tree.leaves(again.start_states())))
+    path.write_bytes(b"not an npz")
+    rebuilt = env_lib.PushRecoveryEnv(env.cfg, robot)
+    assert all(np.array_equal(a, b)
+               for a, b in zip(want, jax.tree.leaves(rebuilt.start_states())))
+    with np.load(path) as z:
+        assert len(z.files) == len(want)
+    def key(overrides):   # an env shell: the key reads only .robot and .cfg
+        shell = env_lib.PushRecoveryEnv.__new__(env_lib.PushRecoveryEnv)
+        shell.robot, shell.cfg = robot, config_lib.apply_overrides(env.cfg, overrides)
+        return env_lib.starts_cache_key(shell)
+
+    assert key(["es.sigma=0.7", "table.use_ws=true"]) == key([]) == path.stem
+    assert key(["walk.foot_x_m=-0.01"]) != key([])
