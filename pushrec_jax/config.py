@@ -300,6 +300,10 @@ class TrainConfig:
     region_max_ns: float = 3.0
     region_magnitudes: int = 15
     region_phases: int = 4             # walk phases sampled when env.walk is not stop
+    # Score the table on a fixed validation set of (C + 1) P pushes at the start and at
+    # every checkpoint, and hand over (params.npz) the best so scored, not the last: an
+    # episode's few pushes make each step noisy, and the last table is not always the best.
+    select_best: bool = True
     shards: int = 0                    # chunks each episode's trials are cut into, a
                                        # multiple of the devices (0: one per device, the
                                        # fastest); the trials on 1 and D devices match bit
@@ -313,6 +317,9 @@ class TrainConfig:
             v = getattr(self, n)
             if not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):
                 raise ConfigError(f"train.{n} must be a positive integer, got {v!r}")
+        if not isinstance(self.select_best, bool):
+            raise ConfigError(f"train.select_best must be true or false, got "
+                              f"{self.select_best!r}")
         if not (isinstance(self.shards, int) and not isinstance(self.shards, bool)
                 and self.shards >= 0):
             raise ConfigError(f"train.shards must be an integer >= 0, got {self.shards!r}")

@@ -139,6 +139,7 @@ class Trainer:
         one = jax.sharding.SingleDeviceSharding(self.mesh.devices.flat[0])
         self.one = one
         self._ask = jax.jit(self._ask_fn, in_shardings=one, out_shardings=one)
+        self._draw = jax.jit(self._draw_fn, static_argnums=1, out_shardings=rep)
         self._trials = jax.jit(self._trials_fn, in_shardings=rep, out_shardings=rep)
         self._tell = jax.jit(self._tell_fn, in_shardings=one, out_shardings=one)
         # K settings of (σ, learning rate) in lockstep: one program, the same pushes and
@@ -155,15 +156,45 @@ class Trainer:
         return self.place(es.init(self.strategy, self.x0, self.hyper, self.scale, self.lower,
                                   self.upper))
 
+    def checkpoint_template(self):
+        """The structure a checkpoint holds: the ES state, and with `train.select_best`
+        the best validated table too (`Best`)."""
+        state = self.init()
+        if self.cfg.train.select_best:
+            return state, Best(state.mean, jnp.float32(0), jnp.int32(0), jnp.float32(0))
+        return state
+
     def place(self, tree):
         """`tree` on the optimiser's device, as `train_step` takes and returns it (a state
         made elsewhere, e.g. loaded from a checkpoint, would otherwise compile it again)."""
         return jax.device_put(tree, self.one)
 
     def compilations(self) -> int:
-        """Compilations of `train_step`'s programs so far (3 once it has run: ask, trials,
-        tell)."""
+        """Compilations of `train_step`'s MJX-free and MJX programs so far (3 once it has
+        run: ask, trials, tell; validation reuses the trials' program)."""
         return sum(f._cache_size() for f in (self._ask, self._trials, self._tell))
+
+    @property
+    def validation_size(self) -> int:
+        """Pushes of the validation set: as many trials as an episode runs, (C + 1) P, so
+        that validation runs through the episode's own compiled trial program."""
+        return (self.cfg.es.candidates + 1) * self.cfg.es.pushes
+
+    def validation_pushes(self, seed: int) -> trial.Pushes:
+        """The fixed validation set of a run: `validation_size` pushes from the training
+        distribution, drawn once from the seed with a key no episode uses."""
+        key = jax.random.fold_in(jax.random.PRNGKey(seed), VALIDATION_STREAM)
+        return self._draw(key, self.validation_size)
+
+    def validate(self, state: es.ESState, pushes: trial.Pushes) -> float:
+        """Mean fitness of the current table (`state.mean`) on the validation `pushes`:
+        one table against every push, through the episode's trial program."""
+        c, v = self.cfg.es.candidates, self.validation_size
+        cand = jnp.broadcast_to(state.mean, (c,) + state.mean.shape)
+        pairs = (jnp.full((v,), c, jnp.int32), jnp.arange(v, dtype=jnp.int32))
+        fit, _ = self._trials(jax.device_put((cand, state.mean), self.replicated), pushes,
+                              *jax.device_put(pairs, self.replicated))
+        return float(jnp.mean(fit))
 
     def table(self, state: es.ESState) -> policy.TableParams:
         return policy.project(self.unravel(state.mean))
@@ -173,7 +204,9 @@ class Trainer:
         once: ask (one device), the trials (the mesh), tell (one device)."""
         k_ask, k_push = jax.random.split(key)
         cand = self._ask(state, hyper, k_ask)
-        fit, fell = self._trials(jax.device_put((cand, state.mean), self.replicated), k_push)
+        fit, fell = self._trials(jax.device_put((cand, state.mean), self.replicated),
+                                 self._draw(k_push, self.cfg.es.pushes),
+                                 *jax.device_put(self._episode_pairs(), self.replicated))
         return self._tell(state, cand, jax.device_put((fit, fell), self.one), hyper)
 
     # The three stages as pure functions; `_train_step_fn` chains them in one program
@@ -181,18 +214,33 @@ class Trainer:
     def _ask_fn(self, state, hyper, k_ask):
         return es.ask(self.strategy, state, k_ask, hyper)               # (C, n)
 
-    def _trials_fn(self, cand_mean, k_push):
+    def _draw_fn(self, key, n: int):
+        """n pushes from the training distribution, padded (repeated) to the trial
+        program's `validation_size` pushes."""
+        e = self.cfg.es
+        pushes = trial.draw_pushes(self.env, key, n, e.impulse_min_ns, e.impulse_max_ns)
+        v = self.validation_size
+        return jax.tree.map(lambda x: jnp.resize(x, (v,) + x.shape[1:]), pushes)
+
+    def _episode_pairs(self):
+        """(table, push) indices of an episode: every table of (C candidates, the mean)
+        against each of the first P pushes."""
+        p = self.cfg.es.pushes
+        idx = np.arange((self.cfg.es.candidates + 1) * p)
+        return np.asarray(idx // p, np.int32), np.asarray(idx % p, np.int32)
+
+    def _trials_fn(self, cand_mean, pushes, table_index, push_index):
+        """The flat trials (fitness, fell) of the given (table, push) pairs; tables are the
+        C candidates then the mean."""
         cand, mean = cand_mean
         tables = jax.vmap(self.unravel)(jnp.concatenate([cand, mean[None]]))
-        e = self.cfg.es
-        pushes = trial.draw_pushes(self.env, k_push, e.pushes, e.impulse_min_ns,
-                                   e.impulse_max_ns)
-        res = trial.evaluate_sharded(self.env, tables, pushes, self.mesh,  # (C + 1, P)
-                                     self.shards)
+        res = trial.evaluate_pairs(self.env, tables, pushes, table_index, push_index,
+                                   self.mesh, self.shards)
         return res.fitness, res.fell.astype(jnp.float32)
 
     def _tell_fn(self, state, cand, fit_fell, hyper):
-        fit, fell = (jnp.mean(x, axis=1) for x in fit_fell)
+        shape = (self.cfg.es.candidates + 1, self.cfg.es.pushes)   # (C + 1, P)
+        fit, fell = (jnp.mean(x.reshape(shape), axis=1) for x in fit_fell)
         new = es.tell(self.strategy, state, cand, fit[:-1], hyper)
         return new, EpisodeMetrics(fit[-1], fell[-1], jnp.mean(fit[:-1]), jnp.max(fit[:-1]),
                                    jnp.mean(fell[:-1]))
@@ -200,7 +248,14 @@ class Trainer:
     def _train_step_fn(self, state, hyper, key):
         k_ask, k_push = jax.random.split(key)
         cand = self._ask_fn(state, hyper, k_ask)
-        return self._tell_fn(state, cand, self._trials_fn((cand, state.mean), k_push), hyper)
+        pairs = tuple(jnp.asarray(a) for a in self._episode_pairs())
+        return self._tell_fn(state, cand, self._trials_fn(
+            (cand, state.mean), self._draw_fn(k_push, self.cfg.es.pushes), *pairs), hyper)
+
+
+# The validation set's key stream: fold_in(PRNGKey(seed), this) is never an episode's key
+# (episodes fold in 0 .. episodes - 1).
+VALIDATION_STREAM = 2**31 - 1
 
 
 def episode_key(seed: int, episode: int):
@@ -210,7 +265,7 @@ def episode_key(seed: int, episode: int):
 # --- the run on disk --------------------------------------------------------------------
 
 METRIC_FIELDS = ("episode", "fitness", "fall_rate", "fitness_mean", "fitness_best",
-                 "candidate_fall_rate", "trials_per_s", "wall_s")
+                 "candidate_fall_rate", "trials_per_s", "wall_s", "validation_fitness")
 
 
 def check_out_dir(out: str | os.PathLike) -> Path:
@@ -253,12 +308,29 @@ def _read_metrics(out: Path) -> list[dict]:
     return [json.loads(line) for line in p.read_text().splitlines() if line.strip()]
 
 
+class Best(NamedTuple):
+    """The best table so far on the validation set (`train.select_best`)."""
+
+    mean: jnp.ndarray       # flat table vector
+    fitness: jnp.ndarray    # its mean validation fitness
+    episode: jnp.ndarray    # episodes trained when it was scored (0: the start)
+    start: jnp.ndarray      # the starting table's validation fitness
+
+
 class RunResult(NamedTuple):
     trainer: Trainer
     state: es.ESState
     rows: list
     wall_s: float
     compile_s: float
+    best: Best | None = None          # None unless train.select_best
+
+    @property
+    def learned(self):
+        """The table the run hands over: the best validated one, else the last."""
+        if self.best is not None:
+            return self.trainer.table(self.state._replace(mean=self.best.mean))
+        return self.trainer.table(self.state)
 
 
 def train(cfg: Config, out: str | os.PathLike, seed: int = 0, resume: bool = False,
@@ -281,11 +353,22 @@ def train(cfg: Config, out: str | os.PathLike, seed: int = 0, resume: bool = Fal
         raise ConfigError("train: the trainer passed in was built for another config")
     trainer = trainer or Trainer(cfg, robot)
     state, start = trainer.init(), 0
+    validate = cfg.train.select_best
+    val_pushes = trainer.validation_pushes(seed) if validate else None
+    best = None
     rows: list[dict] = []
     if resume and ckpt.is_file():
-        state, start = checkpoint.load(ckpt, state, cfg_json)
+        loaded, start = checkpoint.load(ckpt, trainer.checkpoint_template(), cfg_json)
+        state, best = loaded if validate else (loaded, None)
         state = trainer.place(state)
         rows = [r for r in _read_metrics(out) if r["episode"] < start]
+    t_val0 = time.perf_counter()
+    if validate and best is None:
+        # The start, scored before any episode: the table to beat. (The first call of the
+        # trial program: its compile is counted in `compile_s` with the first episode's.)
+        v0 = jnp.float32(trainer.validate(state, val_pushes))
+        best = Best(state.mean, v0, jnp.int32(0), v0)
+    t_val0 = time.perf_counter() - t_val0
     (out / "config.json").write_text(cfg_json)
     _rewrite_metrics(out, rows)
     end = cfg.train.episodes if stop_after is None else min(stop_after, cfg.train.episodes)
@@ -303,10 +386,18 @@ def train(cfg: Config, out: str | os.PathLike, seed: int = 0, resume: bool = Fal
             m = jax.tree.map(float, jax.device_get(m))
             dt = time.perf_counter() - t0
             if ep == start:
-                compile_s = dt
+                compile_s = dt + t_val0
             state = new
+            done = ep + 1
+            keep = done % cfg.train.checkpoint_every == 0 or done == end
+            val = None
+            if keep and validate:
+                val = trainer.validate(state, val_pushes)
+                if val > float(best.fitness):
+                    best = best._replace(mean=state.mean, fitness=jnp.float32(val),
+                                         episode=jnp.int32(done))
             row = dict(episode=ep, **m._asdict(), trials_per_s=n_trials / dt,
-                       wall_s=time.perf_counter() - t_start)
+                       wall_s=time.perf_counter() - t_start, validation_fitness=val)
             rows.append(row)
             fj.write(json.dumps(row) + "\n")
             fj.flush()
@@ -318,16 +409,15 @@ def train(cfg: Config, out: str | os.PathLike, seed: int = 0, resume: bool = Fal
                 bar.update(1)
             if on_episode is not None:
                 on_episode(row)
-            done = ep + 1
-            if done % cfg.train.checkpoint_every == 0 or done == end:
-                checkpoint.save(ckpt, state, done, cfg_json)
+            if keep:
+                checkpoint.save(ckpt, (state, best) if validate else state, done, cfg_json)
                 # The table as it stood, exported (stability_region.py --params takes it):
                 # what the region-against-budget curves are drawn from.
                 export.save(out / "snapshots" / f"episode_{done:04d}.npz", cfg,
                             trainer.env.robot, trainer.table(state))
     if bar is not None:
         bar.close()
-    return RunResult(trainer, state, rows, time.perf_counter() - t_start, compile_s)
+    return RunResult(trainer, state, rows, time.perf_counter() - t_start, compile_s, best)
 
 
 class SweepResult(NamedTuple):
@@ -397,7 +487,7 @@ def finish(run: RunResult, out: str | os.PathLike, seed: int, figure: bool = Tru
     """Export the table, compare regions (none / default / learned), write summary.json."""
     out = Path(out)
     trainer, cfg = run.trainer, run.trainer.cfg
-    learned = trainer.table(run.state)
+    learned = run.learned
     export.save(out / "params.npz", cfg, trainer.env.robot, learned)
     tables = {"none": policy.zeros(cfg.table), "default": policy.default_table(cfg.table),
               "learned": learned}
@@ -436,6 +526,16 @@ def finish(run: RunResult, out: str | os.PathLike, seed: int, figure: bool = Tru
         **region_summary(regions, grid),
         "params": str(out / "params.npz"),
     }
+    if run.best is not None:
+        b = run.best
+        last = [r["validation_fitness"] for r in rows if r.get("validation_fitness") is not None]
+        summary["validation"] = {
+            "pushes": trainer.validation_size,
+            "fitness_start": round(float(b.start), 4),
+            "fitness_best": round(float(b.fitness), 4),
+            "best_episode": int(b.episode),
+            "fitness_last": round(float(last[-1]), 4) if last else None,
+        }
     return write_summary(out, summary, regions if figure else None,
                          f"Stability region ({cfg.env.walk}), {len(rows)} episodes")
 

@@ -159,19 +159,33 @@ def evaluate_sharded(env: PushRecoveryEnv, params_batch, pushes: Pushes,
     chunks (shards >= 2 D: the same loop body on both); measured on 1 and 4 CPU devices.
     The default, one chunk per device, is the fastest.
     """
-    from jax.sharding import PartitionSpec as P
-
     c = jax.tree.leaves(params_batch)[0].shape[0]
     p = pushes.impulse_ns.shape[0]
-    n = c * p
+    idx = np.arange(c * p)
+    res = evaluate_pairs(env, params_batch, pushes, jnp.asarray(idx // p, jnp.int32),
+                         jnp.asarray(idx % p, jnp.int32), mesh, shards)
+    return jax.tree.map(lambda x: x.reshape((c, p) + x.shape[1:]), res)
+
+
+def evaluate_pairs(env: PushRecoveryEnv, params_batch, pushes: Pushes, table_index,
+                   push_index, mesh, shards: int | None = None) -> TrialResult:
+    """Trial k = table `table_index[k]` of `params_batch` against push `push_index[k]`
+    (index arrays of one length N, traced): a TrialResult of (N,) arrays, split evenly
+    over the devices of `mesh` as in `evaluate_sharded`. The pairs are traced numbers, so
+    one compiled program serves any pairing of the same shapes: the trainer runs its
+    episodes (C + 1 tables x P pushes) and its validation (one table x (C + 1) P pushes)
+    through the same executable."""
+    from jax.sharding import PartitionSpec as P
+
+    n = int(table_index.shape[0])
     d = mesh.devices.size
     s = d if shards is None else int(shards)
     if s < 1 or s % d:
         raise ValueError(f"evaluate_sharded: shards={s} must be a positive multiple of the "
                          f"{d} devices")
-    idx = jnp.arange(-(-n // s) * s)
-    ci = jnp.where(idx < n, idx // p, 0)
-    pi = jnp.where(idx < n, idx % p, 0)
+    pad = -(-n // s) * s - n   # the padding repeats pair 0 and is dropped
+    ci = jnp.concatenate([jnp.asarray(table_index, jnp.int32), jnp.zeros(pad, jnp.int32)])
+    pi = jnp.concatenate([jnp.asarray(push_index, jnp.int32), jnp.zeros(pad, jnp.int32)])
     per_device = s // d
 
     def local(ci, pi, tables, pushes):
@@ -193,7 +207,7 @@ def evaluate_sharded(env: PushRecoveryEnv, params_batch, pushes: Pushes,
     # would add in another order on another device count.
     rep = jax.sharding.NamedSharding(mesh, P())
     res = jax.tree.map(lambda x: jax.lax.with_sharding_constraint(x, rep), res)
-    return jax.tree.map(lambda x: x[:n].reshape((c, p) + x.shape[1:]), res)
+    return jax.tree.map(lambda x: x[:n], res)
 
 
 class Grid(NamedTuple):

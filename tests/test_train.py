@@ -52,12 +52,14 @@ def test_resume_matches_an_uninterrupted_run(full_run, trainer, tiny_cfg, tmp_pa
     part = train.train(tiny_cfg, tmp_path, seed=3, stop_after=2, progress=False,
                        trainer=trainer)
     assert len(part.rows) == 2
-    _, ep = checkpoint.load(tmp_path / "checkpoint.npz", trainer.init(),
+    _, ep = checkpoint.load(tmp_path / "checkpoint.npz", trainer.checkpoint_template(),
                             config_lib.to_json(tiny_cfg))
     assert ep == 2
     rest = train.train(tiny_cfg, tmp_path, seed=3, resume=True, progress=False,
                        trainer=trainer)
     np.testing.assert_array_equal(np.asarray(rest.state.mean), np.asarray(run.state.mean))
+    for a, b in zip(rest.best, run.best):    # the best validated table survives the resume
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     assert [r["episode"] for r in rest.rows] == [0, 1, 2, 3]
     assert trainer.compilations() == 3
     other = train.preset_config("quick", TINY + ["es.sigma=0.5"])
@@ -158,7 +160,20 @@ def test_finish_writes_params_figure_and_summary(full_run, tmp_path_factory):
     on_disk = json.loads((out / "summary.json").read_text())
     assert on_disk == json.loads(json.dumps(summary))
     assert (out / "stability_region.png").stat().st_size > 1000
-    export.load(out / "params.npz")
+    # The table handed over is the best on the validation set, scored at the start and at
+    # each checkpoint (episodes 2 and 4), and the metrics hold those scores.
+    val = summary["validation"]
+    assert val["pushes"] == 3 * 2                       # (C + 1) P
+    scored = {0: val["fitness_start"]}
+    scored.update({r["episode"] + 1: r["validation_fitness"] for r in run.rows
+                   if r["validation_fitness"] is not None})
+    assert sorted(scored) == [0, 2, 4]
+    assert val["fitness_best"] == pytest.approx(max(scored.values()), abs=1e-4)
+    assert scored[val["best_episode"]] == pytest.approx(val["fitness_best"], abs=1e-4)
+    ex = export.load(out / "params.npz")
+    best = run.trainer.table(run.state._replace(mean=run.best.mean))
+    for name in export.TABLE_FIELDS:
+        np.testing.assert_array_equal(ex.table[name], np.asarray(getattr(best, name)))
 
 
 @pytest.mark.parametrize("argv, message", [
