@@ -3,6 +3,9 @@
     python experiments/train_ppo.py                           # quick: a 2-core CPU, minutes
     python experiments/train_ppo.py --preset gpu --out runs/ppo_gpu
     python experiments/train_ppo.py --set ppo.num_timesteps=200000 --set env.walk=forward
+    # 41 M steps in two calls of <= 600 s: the first is cut by the timeout, the second goes on
+    timeout 590 python experiments/train_ppo.py --preset gpu --out runs/ppo_gpu
+    python experiments/train_ppo.py --preset gpu --restore runs/ppo_gpu --out runs/ppo_gpu
 
 The policy maps the continuous state S (eq. 8) to the continuous action A (eq. 9); the reward
 is -R (eq. 10) per tick and -fall_penalty * ticks once on a fall, so an episode's return is
@@ -11,7 +14,16 @@ theirs (`push.like_es`: |J| in [es.impulse_min_ns, es.impulse_max_ns], any direc
 walk phase), redrawn at every reset. Brax's `ppo.train` runs unchanged; the run folder gets
 what `train_es.py` writes: config.json, metrics.jsonl / metrics.csv (one row per
 evaluation), params.npz (`policy_kind` "mlp"), stability_region.png and summary.json with the
-same keys where they apply. Bad input: one line and exit code 2, before anything compiles.
+same keys where they apply, and brax_params.pkl (Brax's normalizer, policy and value params,
+rewritten at every evaluation and at the end).
+
+--restore DIR continues the run in DIR (its brax_params.pkl: the last evaluation's params, so
+a run killed by a timeout can go on): Brax starts from those params (not from its Adam state,
+which is not saved: the optimiser starts afresh), `ppo.num_timesteps` and `ppo.num_evals` stay
+the whole run's (this call trains what is left, with its share of the evaluations, and a new
+seed), and steps and wall clock count on from DIR's, whose metrics rows open the new
+metrics.jsonl (and whose snapshots are copied, when --out is another folder): one curve.
+--out may be DIR itself. Bad input: one line and exit code 2, before anything compiles.
 """
 
 from __future__ import annotations
@@ -45,6 +57,8 @@ def parse_args(argv):
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--no-figure", action="store_true", help="skip stability_region.png")
     p.add_argument("--json", action="store_true", help="print summary.json at the end")
+    p.add_argument("--restore", default=None, metavar="DIR",
+                   help="continue the PPO run in DIR from its brax_params.pkl")
     args = p.parse_args(argv)
     from pushrec_jax import config as config_lib
     from pushrec_jax import train
@@ -56,9 +70,15 @@ def parse_args(argv):
         ppo_cfg, cfg = build_config(args.preset, args.overrides)
         if args.seed is not None:
             ppo_cfg["seed"] = args.seed
+        restore = None
+        if args.restore is not None:
+            from pushrec_jax import ppo
+
+            restore = ppo.load_restore(args.restore, ppo_cfg)
         out = train.check_out_dir(args.out or f"runs/ppo_{args.preset}")
     except config_lib.ConfigError as err:
         p.exit(2, f"train_ppo: {err}\n")
+    args.restored = restore
     return args, ppo_cfg, cfg, out
 
 
@@ -132,7 +152,7 @@ def main(argv=None) -> int:
     from pushrec_jax import ppo
 
     summary = ppo.run(cfg, ppo_cfg, out, progress=not args.no_progress,
-                      figure=not args.no_figure)
+                      figure=not args.no_figure, restore=args.restored)
     if args.json:
         print(json.dumps(summary))
     else:

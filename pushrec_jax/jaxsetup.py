@@ -94,12 +94,24 @@ def enable_compilation_cache(path: str | os.PathLike | None = None) -> Path:
     return where
 
 
+# The axis name of Brax 0.14.2's training pmaps (`brax.training.agents.ppo.train.
+# _PMAP_AXIS_NAME`; tests/test_ppo.py checks it).
+BRAX_PMAP_AXIS = "i"
+
+
 def brax_pmap_compat() -> bool:
     """Give JAX back `device_put_replicated` where it was removed (JAX >= 0.10), for Brax
     0.14.2's training loops (PPO calls it once, to place the training state on the local
     devices). Defined with public APIs as the new `jax.pmap` (shard_map-based) expects its
     inputs: stacked on a leading device axis and sharded along it. Returns True if it
     installed the function, False if JAX still has its own.
+
+    The mesh axis is named as Brax's pmap axis (`BRAX_PMAP_AXIS`): the new pmap returns its
+    outputs on `Mesh(devices, (that name,))`, and a state placed on a differently named
+    mesh is the same placement but not an equal sharding. Brax carries both kinds from call
+    to call, and each new mix compiled its programs again: the training epoch twice and the
+    evaluator's unroll four times in one run (measured on the CPU; on a fresh GPU each is a
+    full MJX compile). On the pmap's own mesh the epoch compiles once.
     """
     import jax
     import jax.numpy as jnp
@@ -113,8 +125,8 @@ def brax_pmap_compat() -> bool:
 
     def device_put_replicated(x, devices):
         devices = list(devices)
-        mesh = jax.sharding.Mesh(np.array(devices), ("devices",))
-        sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("devices"))
+        mesh = jax.sharding.Mesh(np.array(devices), (BRAX_PMAP_AXIS,))
+        sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec(BRAX_PMAP_AXIS))
         return jax.tree.map(lambda a: jax.device_put(
             jnp.stack([jnp.asarray(a)] * len(devices)), sharding), x)
 

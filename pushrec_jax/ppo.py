@@ -5,14 +5,21 @@
 an env would face the same push; here a finished episode restarts from a fresh
 `env.reset`, i.e. a fresh push from the ES trials' distribution (`push.like_es`). It then
 exports the deterministic policy (`mlp.from_brax`), scores it on the same stability-region
-grid as `train.finish` and writes the same run folder.
+grid as `train.finish` and writes the same run folder, plus Brax's own params
+(`BRAX_PARAMS`, at every evaluation), from which `run(restore=load_restore(dir))` continues a
+run (normaliser, policy and value; not the Adam state).
 """
 
 from __future__ import annotations
 
 import csv
 import json
+import os
+import pickle
+import shutil
 import time
+from pathlib import Path
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -26,7 +33,10 @@ from brax.envs.base import State, Wrapper  # noqa: E402  (after env: MJX importe
 from brax.envs.wrappers.training import EpisodeWrapper, VmapWrapper  # noqa: E402
 
 METRIC_FIELDS = ("step", "eval_return", "eval_fall_rate", "eval_episode_length", "wall_s",
-                 "steps_per_s")
+                 "steps_per_s", "train_sps", "eval_s")
+# Brax's (normalizer, policy, value) params of a run, rewritten at every evaluation.
+BRAX_PARAMS = "brax_params.pkl"
+_PARAMS_FORMAT = "pushrec_jax.ppo.brax_params"
 
 
 class RedrawPushWrapper(Wrapper):
@@ -64,10 +74,16 @@ def wrap_for_training(env, episode_length=1000, action_repeat=1, randomization_f
     return RedrawPushWrapper(EpisodeWrapper(VmapWrapper(env), episode_length, action_repeat))
 
 
-def train_policy(env: PushRecoveryEnv, c: dict, progress_fn=None, params_fn=None):
+def train_policy(env: PushRecoveryEnv, c: dict, progress_fn=None, params_fn=None,
+                 restore_params=None, step_offset: int = 0, brax_params_fn=None):
     """Brax PPO with the settings `c` (train_ppo.PPO_DEFAULTS keys) ->
     (mlp.MLPPolicy, make_policy, brax params). `params_fn(step, policy)` sees the
-    deterministic policy at every evaluation."""
+    deterministic policy at every evaluation, `brax_params_fn(step, params)` Brax's
+    (normalizer, policy, value) params.
+
+    `restore_params`: Brax's (normalizer, policy, value) params of an earlier run to start
+    from (`load_restore`); the Adam state is not restored (it starts afresh).
+    `step_offset` is added to the steps `progress_fn` and `params_fn` see."""
     import functools
 
     from brax.training.agents.ppo import networks as ppo_networks
@@ -80,7 +96,24 @@ def train_policy(env: PushRecoveryEnv, c: dict, progress_fn=None, params_fn=None
     factory = functools.partial(ppo_networks.make_ppo_networks,
                                 policy_hidden_layer_sizes=tuple(c["hidden"]),
                                 value_hidden_layer_sizes=(64, 64))
-    make_policy, params, _ = ppo_train.train(
+    off = int(step_offset)
+    progress = progress_fn or (lambda *_: None)
+    make_policy, params, _ = _train(ppo_train, env, c, factory, restore_params,
+                                    lambda step, m: progress(off + int(step), m),
+                                    functools.partial(_on_params, off, params_fn,
+                                                      brax_params_fn))
+    return mlp.from_brax(params[0], params[1]), make_policy, params
+
+
+def _on_params(off, params_fn, brax_params_fn, step, _make_policy, p):
+    if brax_params_fn is not None:
+        brax_params_fn(off + int(step), p)
+    if params_fn is not None:
+        params_fn(off + int(step), mlp.from_brax(p[0], p[1]))
+
+
+def _train(ppo_train, env, c, factory, restore_params, progress_fn, policy_params_fn):
+    return ppo_train.train(
         environment=env, num_timesteps=int(c["num_timesteps"]),
         episode_length=env.n_ticks, num_envs=int(c["num_envs"]),
         batch_size=int(c["batch_size"]), num_minibatches=int(c["num_minibatches"]),
@@ -90,43 +123,155 @@ def train_policy(env: PushRecoveryEnv, c: dict, progress_fn=None, params_fn=None
         learning_rate=float(c["learning_rate"]), entropy_cost=float(c["entropy_cost"]),
         discounting=float(c["discounting"]), reward_scaling=float(c["reward_scaling"]),
         normalize_observations=True, network_factory=factory, seed=int(c["seed"]),
-        wrap_env_fn=wrap_for_training, progress_fn=progress_fn or (lambda *_: None),
-        policy_params_fn=(lambda step, _, p: params_fn(int(step), mlp.from_brax(p[0], p[1])))
-        if params_fn else (lambda *_: None))
-    return mlp.from_brax(params[0], params[1]), make_policy, params
+        wrap_env_fn=wrap_for_training, progress_fn=progress_fn,
+        policy_params_fn=policy_params_fn, restore_params=restore_params)
 
 
-def run(cfg, c: dict, out, progress: bool = True, figure: bool = True, robot=None) -> dict:
-    """Train, export, score; write the run folder `out`; return the summary."""
+def save_brax_params(path, step: int, params, hidden) -> Path:
+    """Write Brax's (normalizer, policy, value) `params`, taken after `step` env steps, to
+    `path` (a pickle), atomically: a run killed mid-write leaves the previous file whole."""
+    path = Path(path)
+    blob = {"format": _PARAMS_FORMAT, "version": 1, "step": int(step),
+            "hidden": [int(h) for h in hidden], "params": jax.device_get(params)}
+    tmp = path.with_name(f".{path.name}.tmp")
+    with open(tmp, "wb") as f:
+        pickle.dump(blob, f)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+    return path
+
+
+class Restored(NamedTuple):
+    """An earlier PPO run to continue (`load_restore`)."""
+
+    dir: Path
+    step: int          # env steps its params were trained for
+    params: tuple      # Brax's (normalizer, policy, value) params, NumPy
+    hidden: tuple
+    rows: list         # its metrics rows up to `step`
+    wall_s: float      # its wall clock at its last row
+
+
+def load_restore(run_dir, c: dict | None = None) -> Restored:
+    """The run folder `run_dir` of an earlier `run`, to continue from: its last saved Brax
+    params (`BRAX_PARAMS`, written at every evaluation) and metrics rows. ConfigError (one
+    line) when the folder or file is missing or unreadable, the params are not finite, their
+    hidden layers differ from `c["hidden"]`, or `c["num_timesteps"]` leaves nothing to do."""
+    d = Path(run_dir)
+    if not d.is_dir():
+        raise config_lib.ConfigError(f"--restore {d}: no such run folder")
+    f = d / BRAX_PARAMS
+    if not f.is_file():
+        raise config_lib.ConfigError(f"--restore {d}: no {BRAX_PARAMS} there (a PPO run "
+                                     "folder writes it at its first evaluation)")
+    try:
+        with open(f, "rb") as fh:
+            blob = pickle.load(fh)
+        if not (isinstance(blob, dict) and blob.get("format") == _PARAMS_FORMAT):
+            raise ValueError("not a PPO params file")
+        step, params, hidden = int(blob["step"]), tuple(blob["params"]), tuple(blob["hidden"])
+        if len(params) != 3:
+            raise ValueError("expected (normalizer, policy, value) params")
+    except Exception as err:  # noqa: BLE001 (pickle raises anything on a bad file)
+        raise config_lib.ConfigError(f"--restore {f}: unreadable ({err})") from None
+    if not all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree.leaves(params)
+               if np.issubdtype(np.asarray(x).dtype, np.floating)):
+        raise config_lib.ConfigError(f"--restore {f}: the params hold non-finite numbers")
+    if c is not None:
+        if tuple(c["hidden"]) != hidden:
+            raise config_lib.ConfigError(f"--restore {d}: its policy's hidden layers are "
+                                         f"{list(hidden)}, ppo.hidden is {list(c['hidden'])}")
+        if int(c["num_timesteps"]) <= step:
+            raise config_lib.ConfigError(
+                f"--restore {d}: it has trained {step:,} env steps, ppo.num_timesteps "
+                f"({int(c['num_timesteps']):,}, the whole run's budget) leaves none to do")
+    rows = []
+    if (d / "metrics.jsonl").is_file():
+        for line in (d / "metrics.jsonl").read_text().splitlines():
+            try:
+                row = json.loads(line)
+            except json.JSONDecodeError:
+                continue                      # a line cut by a kill
+            if isinstance(row, dict) and int(row.get("step", -1)) <= step:
+                rows.append(row)
+    wall = float(rows[-1].get("wall_s", 0.0)) if rows else 0.0
+    return Restored(d, step, params, hidden, rows, wall)
+
+
+def continued(c: dict, restore: Restored | None) -> dict:
+    """The settings of this call: with `restore`, `num_timesteps` is what remains of the whole
+    run's budget, `num_evals` its share of the whole run's evaluations (at least one after
+    the first), and the seed moves on (new pushes, not the first call's again)."""
+    if restore is None:
+        return dict(c)
+    total, left = int(c["num_timesteps"]), int(c["num_timesteps"]) - restore.step
+    evals = int(c["num_evals"])
+    if evals > 1:
+        evals = 1 + max(1, round((evals - 1) * left / total))
+    return dict(c, num_timesteps=left, num_evals=evals,
+                seed=(int(c["seed"]) + restore.step) % 2**31)
+
+
+def run(cfg, c: dict, out, progress: bool = True, figure: bool = True, robot=None,
+        restore: Restored | None = None) -> dict:
+    """Train, export, score; write the run folder `out`; return the summary.
+
+    Brax's params are saved to out/`BRAX_PARAMS` at every evaluation (so a run killed by a
+    timeout leaves its last ones) and at the end. `restore` (`load_restore`) continues an
+    earlier run: Brax starts from its normalizer, policy and value params (not its Adam
+    state: the optimiser starts afresh), `c["num_timesteps"]` stays the whole run's budget
+    (`continued`), and steps and wall clock in metrics, snapshots and the summary count on
+    from the earlier run's, whose metrics rows (and snapshots, when `out` is another folder)
+    open this run's, so the curve continues. `out` may be the restored folder itself."""
     from pushrec_jax import train
 
     t_start = time.perf_counter()
     out = train.check_out_dir(out)
-    (out / "config.json").write_text(json.dumps({"ppo": {k: (list(v) if isinstance(v, tuple)
-                                                             else v) for k, v in c.items()},
-                                                 "config": json.loads(
-                                                     config_lib.to_json(cfg))}, indent=1))
+    this = continued(c, restore)
+    off = restore.step if restore else 0
+    meta = {"ppo": _jsonable(c), "config": json.loads(config_lib.to_json(cfg))}
+    if restore is not None:
+        meta["restore"] = {"from": str(restore.dir), "step": off, "this_call": _jsonable(this)}
+        if restore.dir.resolve() != out.resolve():
+            (out / "snapshots").mkdir(exist_ok=True)
+            for snap in sorted((restore.dir / "snapshots").glob("step_*.npz")):
+                if int(snap.stem[5:]) <= off:
+                    shutil.copy2(snap, out / "snapshots" / snap.name)
+    (out / "config.json").write_text(json.dumps(meta, indent=1))
     env = PushRecoveryEnv(cfg, robot)
-    rows: list[dict] = []
+    rows: list[dict] = list(restore.rows) if restore else []
+    wall0 = restore.wall_s if restore else 0.0
     bar = None
     if progress:
         from tqdm.auto import tqdm
-        bar = tqdm(total=int(c["num_timesteps"]), unit="step", unit_scale=True,
-                   dynamic_ncols=True)
+        bar = tqdm(total=off + int(this["num_timesteps"]), initial=off, unit="step",
+                   unit_scale=True, dynamic_ncols=True)
     fj = open(out / "metrics.jsonl", "w")
     fc = open(out / "metrics.csv", "w", newline="")
-    writer = csv.DictWriter(fc, fieldnames=METRIC_FIELDS)
+    writer = csv.DictWriter(fc, fieldnames=METRIC_FIELDS, extrasaction="ignore")
     writer.writeheader()
-    last = {"t": time.perf_counter(), "step": 0}
+    for row in rows:
+        fj.write(json.dumps(row) + "\n")
+        writer.writerow(row)
+    fj.flush()
+    fc.flush()
+    last = {"t": time.perf_counter(), "step": off}
 
     def on_eval(step, metrics):
         now = time.perf_counter()
+        if rows and int(step) == int(rows[-1]["step"]):
+            return    # the restored params' first evaluation: the earlier run has that row
         row = dict(step=int(step),
                    eval_return=float(metrics.get("eval/episode_reward", np.nan)),
                    eval_fall_rate=float(metrics.get("eval/episode_fell", np.nan)),
                    eval_episode_length=float(metrics.get("eval/avg_episode_length", np.nan)),
-                   wall_s=now - t_start,
-                   steps_per_s=(int(step) - last["step"]) / max(now - last["t"], 1e-9))
+                   wall_s=wall0 + now - t_start,
+                   steps_per_s=(int(step) - last["step"]) / max(now - last["t"], 1e-9),
+                   # Brax's own: env steps per second of the epoch's device time (its
+                   # first epoch's includes the compile), and the evaluation's seconds.
+                   train_sps=float(metrics.get("training/sps", np.nan)),
+                   eval_s=float(metrics.get("eval/epoch_eval_time", np.nan)))
         last.update(t=now, step=int(step))
         rows.append(row)
         fj.write(json.dumps(row) + "\n")
@@ -143,7 +288,16 @@ def run(cfg, c: dict, out, progress: bool = True, figure: bool = True, robot=Non
         def snapshot(step, pol):
             export.save(out / "snapshots" / f"step_{step:010d}.npz", cfg, env.robot, pol)
 
-        learned, _, _ = train_policy(env, c, on_eval, snapshot)
+        saved = {"step": off}
+
+        def keep(step, params):
+            save_brax_params(out / BRAX_PARAMS, step, params, c["hidden"])
+            saved["step"] = int(step)
+
+        learned, _, params = train_policy(env, this, on_eval, snapshot,
+                                          restore_params=restore.params if restore else None,
+                                          step_offset=off, brax_params_fn=keep)
+        save_brax_params(out / BRAX_PARAMS, saved["step"], params, c["hidden"])
     finally:
         fj.close()
         fc.close()
@@ -176,7 +330,7 @@ def run(cfg, c: dict, out, progress: bool = True, figure: bool = True, robot=Non
         "eval_return_last": rows[-1]["eval_return"] if rows else None,
         "eval_fall_rate_first": rows[0]["eval_fall_rate"] if rows else None,
         "eval_fall_rate_last": rows[-1]["eval_fall_rate"] if rows else None,
-        "wall_s": round(time.perf_counter() - t_start, 2),
+        "wall_s": round(wall0 + time.perf_counter() - t_start, 2),
         "train_s": round(train_s, 2),
         "region_s": round(region_s, 2),
         "devices": jax.device_count(),
@@ -187,7 +341,14 @@ def run(cfg, c: dict, out, progress: bool = True, figure: bool = True, robot=Non
         "parameters": mlp.n_params(learned),
         **train.region_summary(regions, grid),
         "params": str(out / "params.npz"),
+        "brax_params": str(out / BRAX_PARAMS),
     }
+    if restore is not None:
+        summary["restored_from"] = {"dir": str(restore.dir), "step": off}
     return train.write_summary(out, summary, regions if figure else None,
                                f"Stability region ({cfg.env.walk}), PPO MLP, "
                                f"{summary['env_steps']:,} env steps")
+
+
+def _jsonable(c: dict) -> dict:
+    return {k: (list(v) if isinstance(v, tuple) else v) for k, v in c.items()}

@@ -1,7 +1,5 @@
 """Tests of pushrec_jax.lipm: the ZMP equation, endpoint constraints, continuity, capture point."""
 
-import contextlib
-
 import jax
 import jax.numpy as jnp
 import numpy as np

@@ -1,6 +1,7 @@
 """Brax PPO on the push env: a few iterations move the policy; the MLP export round-trips;
 the NumPy runtime's MLP matches JAX; an MLP that outputs zero is the bare walk."""
 
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -28,19 +29,30 @@ def ppo_env(robot):
     return PushRecoveryEnv(cfg.validate(), robot)
 
 
+OFFSET = 10_000  # as a restored run's: every step the callbacks see counts on from it
+
+
 @pytest.fixture(scope="module")
 def trained(ppo_env):
     from pushrec_jax import ppo
 
-    evals = []
-    learned, make_policy, params = ppo.train_policy(ppo_env, TINY,
-                                                    lambda step, m: evals.append(dict(m)))
-    return learned, make_policy, params, evals
+    evals, saved = [], []
+    learned, make_policy, params = ppo.train_policy(
+        ppo_env, TINY, lambda step, m: evals.append(dict(m, step=step)),
+        brax_params_fn=lambda step, p: saved.append((step, p)), step_offset=OFFSET)
+    return learned, make_policy, params, evals, saved
 
 
 def test_a_few_iterations_change_the_policy_and_its_return(trained):
-    learned, make_policy, params, evals = trained
+    learned, make_policy, params, evals, saved = trained
     assert len(evals) == TINY["num_evals"]
+    # Steps count on from the offset; Brax's params are handed over at every evaluation,
+    # the last ones being what training returns.
+    steps = [e["step"] for e in evals]
+    assert steps[0] == OFFSET and steps == sorted(set(steps)) and steps[-1] >= OFFSET + 480
+    assert [s for s, _ in saved] == steps
+    for a, b in zip(jax.tree.leaves(saved[-1][1]), jax.tree.leaves(params)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     returns = [e["eval/episode_reward"] for e in evals]
     assert all(np.isfinite(returns)) and returns[0] != returns[-1]
     # The deterministic policy the export holds is Brax's own, to float32 rounding.
@@ -122,3 +134,65 @@ def test_cli_bad_input_exits_2_with_one_line(args, words, tmp_path):
     assert r.returncode == 2
     lines = [ln for ln in r.stderr.strip().splitlines() if ln.startswith("train_ppo:")]
     assert len(lines) == 1 and words in lines[0], r.stderr
+
+
+def test_restore_starts_from_the_saved_params(trained, ppo_env, tmp_path):
+    """Saved Brax params load back (atomically written, with their step); a run restored from
+    them starts from exactly those params (Brax's num_timesteps=0: no training compiled)."""
+    from pushrec_jax import ppo
+
+    learned, _, params, evals, saved = trained
+    step = saved[-1][0]
+    ppo.save_brax_params(tmp_path / ppo.BRAX_PARAMS, step, params, TINY["hidden"])
+    assert not list(tmp_path.glob(".*.tmp"))
+    rows = [{"step": e["step"], "wall_s": 1.0 + i} for i, e in enumerate(evals)]
+    (tmp_path / "metrics.jsonl").write_text(
+        "".join(json.dumps(r) + "\n" for r in rows)
+        + '{"step": 99999999, "wall_s": 9}\n{"step": 1')        # a later row, a cut line
+    whole = dict(TINY, num_timesteps=step + 960)
+    r = ppo.load_restore(tmp_path, whole)
+    assert r.step == step and r.rows == rows and r.wall_s == rows[-1]["wall_s"]
+    this = ppo.continued(whole, r)
+    assert this["num_timesteps"] == 960 and this["seed"] != TINY["seed"]
+    assert 2 <= this["num_evals"] <= TINY["num_evals"]
+    back, _, got = ppo.train_policy(ppo_env, dict(TINY, num_timesteps=0),
+                                    restore_params=r.params)
+    for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(params)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    for a, b in zip(jax.tree.leaves(back), jax.tree.leaves(learned)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    with pytest.raises(config_lib.ConfigError, match="hidden"):
+        ppo.load_restore(tmp_path, dict(whole, hidden=(8, 8)))
+    with pytest.raises(config_lib.ConfigError, match="leaves none"):
+        ppo.load_restore(tmp_path, dict(whole, num_timesteps=step))
+
+
+def test_training_state_is_placed_on_brax_pmap_mesh():
+    """jaxsetup's `device_put_replicated` puts the training state on a mesh named like
+    Brax's pmap axis, so Brax's epoch and evaluator see one sharding from call to call (no
+    recompiles)."""
+    from brax.training.agents.ppo import train as ppo_train
+
+    from pushrec_jax import jaxsetup
+
+    assert jaxsetup.BRAX_PMAP_AXIS == ppo_train._PMAP_AXIS_NAME
+    jaxsetup.brax_pmap_compat()
+    x = jax.device_put_replicated({"a": jnp.ones(3)}, jax.local_devices()[:1])["a"]
+    assert x.shape == (1, 3)
+    if jaxsetup.brax_pmap_compat.__module__ == getattr(jax.device_put_replicated,
+                                                        "__module__", None):
+        assert x.sharding.mesh.axis_names == (jaxsetup.BRAX_PMAP_AXIS,)
+
+
+@pytest.mark.parametrize("make, words", [
+    (lambda d: d / "missing", "no such run folder"),
+    (lambda d: d, "no brax_params.pkl"),
+])
+def test_cli_restore_bad_input_exits_2_with_one_line(make, words, tmp_path):
+    r = subprocess.run([sys.executable, str(ROOT / "experiments" / "train_ppo.py"),
+                        "--restore", str(make(tmp_path)), "--out", str(tmp_path / "run")],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 2
+    lines = [ln for ln in r.stderr.strip().splitlines() if ln.startswith("train_ppo:")]
+    assert len(lines) == 1 and words in lines[0], r.stderr
+    assert not (tmp_path / "run").exists()    # nothing written before the check

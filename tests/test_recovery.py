@@ -4,7 +4,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from pushrec_jax import recovery, walk
-from pushrec_jax.config import RecoveryConfig, WalkConfig
+from pushrec_jax.config import RecoveryConfig
 from pushrec_jax.policy import Action
 
 CFG = RecoveryConfig()
