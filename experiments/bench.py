@@ -255,7 +255,7 @@ def main(argv=None) -> int:
             c = min(gcfg.es.candidates, sizes[0] // 2)
             gcfg = train.preset_config("gpu", args.set + [
                 f"es.candidates={c}", f"es.trials={c * max(1, sizes[0] // c)}"])
-        c, warm, trials = train_step_compile(gcfg, robot)
+        c, warm, trials = train_step_compile(gcfg, _robot_for(gcfg, robot))
         report["compile_s"]["train_step"] = round(c, 2)
         report["train_step"] = {"trials_per_episode": trials, "episode_s": round(warm, 3)}
         _progress(args, f"train_step: compile {c:.1f} s, episode {warm:.2f} s, {trials} trials")
@@ -264,7 +264,7 @@ def main(argv=None) -> int:
         gcfg = train.preset_config("gpu", args.set + [f"train.episodes={preset_episodes}"])
         with tempfile.TemporaryDirectory() as tmp:
             t0 = time.perf_counter()
-            run = train.train(gcfg, tmp, progress=False, robot=robot)
+            run = train.train(gcfg, tmp, progress=False, robot=_robot_for(gcfg, robot))
             wall = time.perf_counter() - t0
         import numpy as np
         walls = np.array([r["wall_s"] for r in run.rows])
@@ -283,6 +283,16 @@ def main(argv=None) -> int:
     else:
         print_table(report)
     return 0
+
+
+def _robot_for(cfg, robot):
+    """`robot`, or the same model at `cfg`'s time step (the `gpu` preset runs at 0.004 s
+    where the physics rows run at `--set sim.dt_s`, 0.002 s by default)."""
+    from pushrec_jax import robot as robot_lib
+
+    if abs(robot.model.opt.timestep - cfg.sim.dt_s) < 1e-12:
+        return robot
+    return robot_lib.load(dt_s=cfg.sim.dt_s)
 
 
 def _progress(args, line):
