@@ -7,7 +7,10 @@ Per size N (worlds):
   bare   `jit(vmap(scan(mjx.step)))` on assets/darwin.xml, constant controls (the standing
          pose's gravity-compensation torques), one trial's length of physics steps;
   trial  full push trials (`trial.evaluate`: walk + recovery + table policy + sensors +
-         physics), 16 candidate tables x N/16 pushes, physics steps/s and trials/s.
+         physics), 16 candidate tables x N/16 pushes, physics steps/s and trials/s;
+  ppo    with --ppo-env: the same env as Brax's PPO trains it (`ppo.wrap_for_training`:
+         auto-reset with a new push, episode counters), N envs stepped one trial's ticks
+         with random actions, physics steps/s (what PPO's env steps cost against trials).
 Once: the CPU peer (MuJoCo C through `mujoco.rollout` on all host cores, same model, dt and
 steps), compile times of the trial and of `train_step` (at the `gpu` preset's shapes, or the
 smallest size on a CPU), peak device memory, and with --preset-episodes the wall time of the
@@ -46,6 +49,8 @@ def parse_args(argv):
     p.add_argument("--set", action="append", default=[], metavar="a.b=value",
                    help="config override for every part and the preset (repeatable), e.g. "
                         "sim.dt_s=0.004")
+    p.add_argument("--ppo-env", action="store_true",
+                   help="also time the PPO training env at every size (ppo_env_steps_per_s)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     args = p.parse_args(argv)
     from pushrec_jax import config as config_lib
@@ -149,6 +154,28 @@ def push_trials(env, n_worlds: int, repeats: int):
     return first - warm, n_worlds * steps / warm, n_worlds / warm
 
 
+def ppo_env(env, n_worlds: int, repeats: int):
+    """(compile s, physics steps/s) of the env as Brax's PPO steps it: wrapped for training
+    (auto-reset drawing a new push), `n_worlds` envs, one trial's ticks of random actions."""
+    import jax
+
+    from pushrec_jax import ppo
+
+    wrapped = ppo.wrap_for_training(env, episode_length=env.n_ticks)
+    state = jax.jit(wrapped.reset)(jax.random.split(jax.random.PRNGKey(3), n_worlds))
+
+    @jax.jit
+    def go(state, key):
+        def body(s, k):
+            a = jax.random.uniform(k, (n_worlds, env.action_size), minval=-1.0, maxval=1.0)
+            s = wrapped.step(s, a)
+            return s, s.reward
+        return jax.lax.scan(body, state, jax.random.split(key, env.n_ticks))[1]
+
+    first, warm = _timed(go, state, jax.random.PRNGKey(4), repeats=repeats)
+    return first - warm, n_worlds * env.n_ticks * env.substeps / warm
+
+
 def cpu_peer(robot, n_worlds: int, n_steps: int):
     """Physics steps/s of MuJoCo C through `mujoco.rollout` on every host core."""
     import mujoco
@@ -237,6 +264,9 @@ def main(argv=None) -> int:
             c, sps, tps = push_trials(env, n, repeats)
             row.update(trial_steps_per_s=round(sps), trials_per_s=round(tps, 1),
                        trial_compile_s=round(c, 2))
+        if args.ppo_env:
+            c, sps = ppo_env(env, n, repeats)
+            row.update(ppo_env_steps_per_s=round(sps), ppo_env_compile_s=round(c, 2))
         if "bare_steps_per_s" in row and "trial_steps_per_s" in row:
             row["overhead"] = round(1 - row["trial_steps_per_s"] / row["bare_steps_per_s"], 3)
         report["rows"].append(row)
@@ -309,6 +339,10 @@ def print_table(r):
               f"{row.get('trial_steps_per_s', float('nan')):>14,.0f} "
               f"{row.get('trials_per_s', float('nan')):>10,.1f} "
               f"{row.get('overhead', float('nan')):>9.1%}")
+    for row in r["rows"]:
+        if "ppo_env_steps_per_s" in row:
+            print(f"{row['size']:>8} worlds: PPO training env {row['ppo_env_steps_per_s']:,.0f} "
+                  f"physics steps/s")
     if "cpu_rollout_steps_per_s" in r:
         print(f"MuJoCo C rollout, {r['cpu_rollout_threads']} threads: "
               f"{r['cpu_rollout_steps_per_s']:,.0f} steps/s")
