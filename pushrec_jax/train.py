@@ -141,6 +141,8 @@ class Trainer:
         self._ask = jax.jit(self._ask_fn, in_shardings=one, out_shardings=one)
         self._draw = jax.jit(self._draw_fn, static_argnums=1, out_shardings=rep)
         self._trials = jax.jit(self._trials_fn, in_shardings=rep, out_shardings=rep)
+        # An episode's (table, push) pairs never change: placed once, not every episode.
+        self._pairs = jax.device_put(self._episode_pairs(), rep)
         self._tell = jax.jit(self._tell_fn, in_shardings=one, out_shardings=one)
         # K settings of (σ, learning rate) in lockstep: one program, the same pushes and
         # perturbation draws for every setting (common random numbers across the sweep).
@@ -205,8 +207,7 @@ class Trainer:
         k_ask, k_push = jax.random.split(key)
         cand = self._ask(state, hyper, k_ask)
         fit, fell = self._trials(jax.device_put((cand, state.mean), self.replicated),
-                                 self._draw(k_push, self.cfg.es.pushes),
-                                 *jax.device_put(self._episode_pairs(), self.replicated))
+                                 self._draw(k_push, self.cfg.es.pushes), *self._pairs)
         return self._tell(state, cand, jax.device_put((fit, fell), self.one), hyper)
 
     # The three stages as pure functions; `_train_step_fn` chains them in one program
@@ -248,9 +249,9 @@ class Trainer:
     def _train_step_fn(self, state, hyper, key):
         k_ask, k_push = jax.random.split(key)
         cand = self._ask_fn(state, hyper, k_ask)
-        pairs = tuple(jnp.asarray(a) for a in self._episode_pairs())
         return self._tell_fn(state, cand, self._trials_fn(
-            (cand, state.mean), self._draw_fn(k_push, self.cfg.es.pushes), *pairs), hyper)
+            (cand, state.mean), self._draw_fn(k_push, self.cfg.es.pushes), *self._pairs),
+            hyper)
 
 
 # The validation set's key stream: fold_in(PRNGKey(seed), this) is never an episode's key
