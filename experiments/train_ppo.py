@@ -82,6 +82,10 @@ def parse_args(argv):
     return args, ppo_cfg, cfg, out
 
 
+# The MLP's hip and step fire only past this share of their action range
+# (`recovery.mlp_deadband`): at 0 the initial policy's noise fired both on every tick.
+MLP_DEADBAND = 0.25
+
 # Config overrides of each preset, before the user's: the same physics as the ES preset of
 # the same name (train.PRESETS["gpu"] runs at dt 0.004 s).
 CONFIG_PRESETS = {"quick": [], "gpu": ["sim.dt_s=0.004"]}
@@ -106,6 +110,7 @@ def build_config(preset: str, overrides):
         else:
             rest.append(o)
     cfg = config_lib.apply_overrides(config_lib.Config(), ["push.like_es=true",
+                                                           f"recovery.mlp_deadband={MLP_DEADBAND}",
                                                            *CONFIG_PRESETS[preset], *rest])
     cfg = cfg.validate()
     _check_ppo(ppo_cfg)

@@ -176,10 +176,17 @@ class RecoveryConfig:
     hip_arms: bool = False             # swing the arms with θ_target (off on the real robot)
     swing_kp_scale: float = 0.6        # step: swing-leg servo gain during a capture step
     level_swing: bool = True           # step: level the swing foot with θ_IMU (Sec. II.C)
+    # A continuous policy (the MLP) never outputs an exact 0, and any nonzero θ_target or
+    # x_capture fires its strategy. Below this share of the normalised action the two are 0
+    # (off), above it rescaled to the full range: the MLP can leave them off, as the table's
+    # deadbands do. p_aux (continuous) is left as it is. 0: no deadband (the table ignores it).
+    mlp_deadband: float = 0.0
 
     def validate(self) -> None:
         _positive(self, "p_aux_max_m", "theta_target_max_rad", "x_capture_max_m",
                   "hip_timeout_s", "hip_return_s", "swing_kp_scale", "hip_reach")
+        if not 0.0 <= self.mlp_deadband < 1.0:
+            raise ConfigError(f"recovery.mlp_deadband must be in [0, 1), got {self.mlp_deadband!r}")
 
 
 @dataclasses.dataclass(frozen=True)

@@ -59,10 +59,19 @@ def observation(carry: EnvCarry) -> jnp.ndarray:
                             carry.recovery.ps_step[None].astype(jnp.float32)])
 
 
+def trigger_deadband(a, deadband):
+    """(3, 2) normalised action: the θ_target and x_capture rows are 0 below `deadband`,
+    sign(a) (|a| - d) / (1 - d) above (`recovery.mlp_deadband`); p_aux passes."""
+    past = jnp.maximum(jnp.abs(a[1:]) - deadband, 0.0) / (1.0 - deadband)
+    return a.at[1:].set(jnp.sign(a[1:]) * past)
+
+
 def scale_action(cfg: Config, a) -> policy.Action:
-    """[-1, 1]^6 -> A in metres and radians."""
+    """[-1, 1]^6 -> A in metres and radians (θ_target and x_capture through
+    `trigger_deadband`)."""
     a = jnp.clip(jnp.nan_to_num(jnp.asarray(a, jnp.float32)), -1.0, 1.0).reshape(3, 2)
     r = cfg.recovery
+    a = trigger_deadband(a, r.mlp_deadband)
     return policy.Action(a[0] * r.p_aux_max_m, a[1] * r.theta_target_max_rad,
                          a[2] * r.x_capture_max_m)
 

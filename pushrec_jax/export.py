@@ -11,7 +11,7 @@ Flat named arrays, no pickle (DESIGN: export). One file holds:
 | `table_imu_edges`, `table_gyro_edges`, `table_foot_edges` | float64 bin edges (rad, rad/s, rad) |
 | `table_use_ws`, `table_use_ps_hip`, `table_use_ps_step` | bool: which phases index the table |
 | `mlp_obs_mean`, `mlp_obs_std` | (`mlp` only) float32 (13,): the observation normaliser |
-| `mlp_n_layers`, `mlp_w{i}`, `mlp_b{i}` | (`mlp` only) float32 kernels (in, out) and biases; SiLU between layers, tanh on the first 6 outputs (`mlp.py`) |
+| `mlp_n_layers`, `mlp_w{i}`, `mlp_b{i}` | (`mlp` only) float32 kernels (in, out) and biases; SiLU between layers, tanh on the first 6 outputs (`mlp.py`); θ_target and x_capture then pass `recovery_json`'s `mlp_deadband` (`env.trigger_deadband`) |
 | `recovery_limits` | float32 (3,): p_aux max (m), θ_target max (rad), x_capture max (m) |
 | `recovery_json` | the low-level controllers' constants (`RecoveryConfig`) as JSON |
 | `walk_json`, `walk_tau_s`, `walk_com_height_m`, `walk_t_step_s` | the walk the table was trained on |

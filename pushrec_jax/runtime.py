@@ -140,6 +140,7 @@ class Controller:
         self.hip_arms = bool(rec["hip_arms"])
         self.swing_kp_scale = float(rec["swing_kp_scale"])
         self.level_swing = bool(rec["level_swing"])
+        self.mlp_deadband = float(rec.get("mlp_deadband", 0.0))   # absent before session 6
         self.filter_tau_s = float(ex.sensors["filter_tau_s"])
         self.control_hz = float(ex.control_hz)
         self.tau_s = float(ex.walk_tau_s)   # the LIPM time constant (recovery.falling_y)
@@ -190,7 +191,10 @@ class Controller:
         if self.mlp is not None:
             obs = np.concatenate([theta_imu, theta_gyro, theta_foot, np.eye(4)[int(ws)],
                                   np.asarray(ps_hip, np.float64), [float(ps_step)]])
-            u = self.mlp(obs).reshape(3, 2) * self.limits[:, None]
+            a = self.mlp(obs).reshape(3, 2)
+            d = self.mlp_deadband           # env.trigger_deadband
+            a[1:] = np.sign(a[1:]) * np.maximum(np.abs(a[1:]) - d, 0.0) / (1.0 - d)
+            u = a * self.limits[:, None]
             return u[0], u[1], u[2]
         comps = np.stack([theta_imu, theta_gyro, theta_foot], axis=-1)    # (roll/pitch, in)
         x = comps[::-1] * np.array([1.0, -1.0])[:, None]                  # (channel, in)

@@ -25,7 +25,8 @@ TINY = dict(num_timesteps=480, num_envs=8, batch_size=8, num_minibatches=2, unro
 def ppo_env(robot):
     cfg = config_lib.apply_overrides(config_lib.Config(), ["push.like_es=true",
                                                            "env.trial_s=0.4",
-                                                           "push.time_s=0.1"])
+                                                           "push.time_s=0.1",
+                                                           "recovery.mlp_deadband=0.25"])
     return PushRecoveryEnv(cfg.validate(), robot)
 
 
@@ -77,13 +78,23 @@ def test_export_round_trip_and_runtime_mlp_matches_jax(trained, ppo_env, tmp_pat
         jnp.asarray(obs, jnp.float32)))
     np_a = np.stack([net(o) for o in obs.astype(np.float32)])
     assert np.max(np.abs(jax_a - np_a)) <= 1e-5
-    # The controller scales it by the recovery limits into A.
+    # The controller turns it into A as the env does: θ_target and x_capture through the
+    # trigger deadband, then the recovery limits (`env.scale_action`).
     ctl = runtime.Controller(ex)
-    p_aux, theta_t, x_cap = ctl.act(obs[0, 0:2], obs[0, 2:4], obs[0, 4:6], 0,
-                                    np.zeros(2, int), False)
-    o = np.concatenate([obs[0, :6], [1, 0, 0, 0, 0, 0, 0]])
-    want = net(o).reshape(3, 2) * ex.recovery_limits[:, None]
-    np.testing.assert_allclose(np.stack([p_aux, theta_t, x_cap]), want, rtol=0, atol=1e-12)
+    assert ctl.mlp_deadband == 0.25
+    from pushrec_jax.env import scale_action
+    rng = np.random.default_rng(1)
+    zeroed = 0
+    for k in range(64):
+        theta = rng.normal(size=(3, 2)) * 0.5
+        ws, ps_hip, ps_step = int(rng.integers(4)), rng.integers(2, size=2), bool(rng.integers(2))
+        got = np.stack(ctl.act(theta[0], theta[1], theta[2], ws, ps_hip, ps_step))
+        o = np.concatenate([theta.reshape(6), np.eye(4)[ws], ps_hip, [float(ps_step)]])
+        a = mlp.normalised_action(back, jnp.asarray(o, jnp.float32))
+        want = np.stack(scale_action(ppo_env.cfg, a))
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-6)
+        zeroed += int(np.sum(got[1:] == 0.0))
+    assert zeroed > 0, "no action fell in the trigger deadband: the check saw only one side"
 
 
 def test_zero_output_mlp_is_the_bare_walk(ppo_env):
@@ -196,3 +207,19 @@ def test_cli_restore_bad_input_exits_2_with_one_line(make, words, tmp_path):
     lines = [ln for ln in r.stderr.strip().splitlines() if ln.startswith("train_ppo:")]
     assert len(lines) == 1 and words in lines[0], r.stderr
     assert not (tmp_path / "run").exists()    # nothing written before the check
+
+
+def test_trigger_deadband_leaves_hip_and_step_off_near_zero():
+    """θ_target and x_capture are 0 below the deadband and reach the full range at 1;
+    p_aux passes untouched; a deadband outside [0, 1) is refused at config time."""
+    from pushrec_jax.env import trigger_deadband
+
+    a = jnp.array([[0.1, -0.9], [0.2, -0.25], [0.6, -1.0]], jnp.float32)
+    out = np.asarray(trigger_deadband(a, 0.25))
+    np.testing.assert_array_equal(out[0], np.asarray(a[0]))
+    np.testing.assert_allclose(out[1:], [[0.0, 0.0], [0.35 / 0.75, -1.0]], atol=1e-7)
+    np.testing.assert_array_equal(np.asarray(trigger_deadband(a, 0.0)), np.asarray(a))
+    for bad in ("1.0", "-0.1"):
+        with pytest.raises(config_lib.ConfigError, match="mlp_deadband"):
+            config_lib.apply_overrides(config_lib.Config(),
+                                       [f"recovery.mlp_deadband={bad}"]).validate()
