@@ -37,6 +37,7 @@ METRIC_FIELDS = ("step", "eval_return", "eval_fall_rate", "eval_episode_length",
 # Brax's (normalizer, policy, value) params of a run, rewritten at every evaluation.
 BRAX_PARAMS = "brax_params.pkl"
 _PARAMS_FORMAT = "pushrec_jax.ppo.brax_params"
+POLICY_INIT_SCALE = 0.1   # the policy MLP's initial weight variance, against LeCun's 1
 
 
 class RedrawPushWrapper(Wrapper):
@@ -93,9 +94,19 @@ def train_policy(env: PushRecoveryEnv, c: dict, progress_fn=None, params_fn=None
 
     brax_pmap_compat()
 
-    factory = functools.partial(ppo_networks.make_ppo_networks,
-                                policy_hidden_layer_sizes=tuple(c["hidden"]),
-                                value_hidden_layer_sizes=(64, 64))
+    import jax
+
+    # The policy's layers start small (variance scale POLICY_INIT_SCALE, not LeCun's 1), so
+    # the first deterministic policy acts near A = 0: inside the trigger deadband
+    # (`recovery.mlp_deadband`), i.e. the bare walk, as the table starts from a known table.
+    # With LeCun's init the quick run's policy held the hip roll at 0.49 rad standing and
+    # fell with no push at all.
+    factory = functools.partial(
+        ppo_networks.make_ppo_networks,
+        policy_hidden_layer_sizes=tuple(c["hidden"]), value_hidden_layer_sizes=(64, 64),
+        policy_network_kernel_init_fn=jax.nn.initializers.variance_scaling,
+        policy_network_kernel_init_kwargs=dict(scale=POLICY_INIT_SCALE, mode="fan_in",
+                                               distribution="uniform"))
     off = int(step_offset)
     progress = progress_fn or (lambda *_: None)
     make_policy, params, _ = _train(ppo_train, env, c, factory, restore_params,
@@ -123,6 +134,8 @@ def _train(ppo_train, env, c, factory, restore_params, progress_fn, policy_param
         learning_rate=float(c["learning_rate"]), entropy_cost=float(c["entropy_cost"]),
         discounting=float(c["discounting"]), reward_scaling=float(c["reward_scaling"]),
         normalize_observations=True, network_factory=factory, seed=int(c["seed"]),
+        # Brax's evaluator runs the deterministic policy: the one exported and scored.
+        deterministic_eval=True,
         wrap_env_fn=wrap_for_training, progress_fn=progress_fn,
         policy_params_fn=policy_params_fn, restore_params=restore_params)
 
