@@ -130,18 +130,22 @@ def main(argv=None) -> int:
                     or i == len(ss) - 1]
 
     def load(name):
-        return evaluate.named_table(name, base.table, robot)     # (policy, table spec)
+        """(policy, how to score it): a table's spec, or an MLP's trigger deadband (the
+        one it was trained with, from its export)."""
+        pol, spec = evaluate.named_table(name, base.table, robot)
+        is_table = type(pol).__name__ == "TableParams"
+        return pol, (spec if is_table else evaluate.mlp_deadband(name))
 
     def regions(walk, items):
-        """items: list of (key, policy, spec) -> {key: Region}, one batch per kind/spec."""
+        """items: list of (key, policy, how) -> {key: Region}, one batch per kind and
+        table spec or deadband."""
         groups: dict = {}
-        for key, pol, spec in items:
-            kind = type(pol).__name__
-            groups.setdefault((kind, spec if kind == "TableParams" else None), []).append(
-                (key, pol))
+        for key, pol, how in items:
+            groups.setdefault((type(pol).__name__, how), []).append((key, pol))
         out = {}
-        for (kind, spec), members in groups.items():
-            env = envs[walk].with_table(spec) if spec is not None else envs[walk]
+        for (kind, how), members in groups.items():
+            env = (envs[walk].with_table(how) if kind == "TableParams"
+                   else envs[walk].with_mlp_deadband(how))
             batch = jax.tree.map(lambda *x: jnp.stack(x), *[m[1] for m in members])
             for (key, _), reg in zip(members, trial.stability_region(env, batch,
                                                                      grids[walk])):

@@ -126,6 +126,12 @@ def run_recovery(args, cfg, impulse):
     table, spec = load_table(args.recovery, cfg.table)
     cfg = dataclasses.replace(cfg, table=spec, env=dataclasses.replace(
         cfg.env, walk=args.walk, trial_s=args.seconds))
+    from pushrec_jax import evaluate
+
+    deadband = evaluate.mlp_deadband(args.recovery)   # an MLP export: as it was trained
+    if deadband is not None:
+        cfg = dataclasses.replace(cfg, recovery=dataclasses.replace(
+            cfg.recovery, mlp_deadband=deadband))
     env = env_lib.PushRecoveryEnv(cfg)
     push_step = env.push_step(args.push_time_s) if args.impulse_ns > 0 else -1
     run = jax.jit(lambda j: trial.run(env, table, j, push_step))

@@ -74,7 +74,7 @@ def parse_args(argv):
         if args.restore is not None:
             from pushrec_jax import ppo
 
-            restore = ppo.load_restore(args.restore, ppo_cfg)
+            restore = ppo.load_restore(args.restore, ppo_cfg, cfg)
         out = train.check_out_dir(args.out or f"runs/ppo_{args.preset}")
     except config_lib.ConfigError as err:
         p.exit(2, f"train_ppo: {err}\n")

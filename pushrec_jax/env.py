@@ -108,6 +108,18 @@ class PushRecoveryEnv(Env):
         other.cfg = dataclasses.replace(self.cfg, table=spec).validate()
         return other
 
+    def with_mlp_deadband(self, deadband: float) -> "PushRecoveryEnv":
+        """This env with another `recovery.mlp_deadband` (an MLP export's own, to score it
+        as it was trained): the start states run with A = 0, which the deadband leaves 0,
+        so nothing is rebuilt."""
+        import copy
+        import dataclasses
+
+        other = copy.copy(self)
+        rec = dataclasses.replace(self.cfg.recovery, mlp_deadband=float(deadband))
+        other.cfg = dataclasses.replace(self.cfg, recovery=rec).validate()
+        return other
+
     # --- Brax interface ---------------------------------------------------------------
     @property
     def observation_size(self) -> int:

@@ -32,6 +32,18 @@ def named_table(name: str, spec, robot=None):
     return export.table_params(ex), export.table_spec(ex)
 
 
+def mlp_deadband(name: str) -> float | None:
+    """The trigger deadband (`recovery.mlp_deadband`) an MLP export was trained with, to
+    score it with (`PushRecoveryEnv.with_mlp_deadband`); None for a table, 'none' or
+    'default'. Exports written before the field existed were trained without one: 0."""
+    from pushrec_jax import export
+
+    if name in ("none", "default"):
+        return None
+    ex = export.load(name)
+    return float(ex.recovery.get("mlp_deadband", 0.0)) if ex.policy_kind == "mlp" else None
+
+
 def region_polygon(region: trial.Region, phase: int = 0) -> np.ndarray:
     """(D + 1, 2) closed polygon of the largest impulses survived, (J_x, J_y) in N*s."""
     a = np.radians(region.directions_deg)

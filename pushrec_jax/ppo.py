@@ -166,11 +166,14 @@ class Restored(NamedTuple):
     wall_s: float      # its wall clock at its last row
 
 
-def load_restore(run_dir, c: dict | None = None) -> Restored:
+def load_restore(run_dir, c: dict | None = None,
+                 cfg: config_lib.Config | None = None) -> Restored:
     """The run folder `run_dir` of an earlier `run`, to continue from: its last saved Brax
     params (`BRAX_PARAMS`, written at every evaluation) and metrics rows. ConfigError (one
     line) when the folder or file is missing or unreadable, the params are not finite, their
-    hidden layers differ from `c["hidden"]`, or `c["num_timesteps"]` leaves nothing to do."""
+    hidden layers differ from `c["hidden"]`, `c["num_timesteps"]` leaves nothing to do, or
+    the run's `recovery.mlp_deadband` (its config.json; absent: 0) differs from `cfg`'s:
+    the same network would act differently."""
     d = Path(run_dir)
     if not d.is_dir():
         raise config_lib.ConfigError(f"--restore {d}: no such run folder")
@@ -199,6 +202,16 @@ def load_restore(run_dir, c: dict | None = None) -> Restored:
             raise config_lib.ConfigError(
                 f"--restore {d}: it has trained {step:,} env steps, ppo.num_timesteps "
                 f"({int(c['num_timesteps']):,}, the whole run's budget) leaves none to do")
+    if cfg is not None and (d / "config.json").is_file():
+        try:
+            rec = json.loads((d / "config.json").read_text())["config"]["recovery"]
+        except (ValueError, KeyError, TypeError):
+            raise config_lib.ConfigError(f"--restore {d}: config.json is unreadable") from None
+        theirs = float(rec.get("mlp_deadband", 0.0))
+        if theirs != cfg.recovery.mlp_deadband:
+            raise config_lib.ConfigError(
+                f"--restore {d}: it was trained with recovery.mlp_deadband={theirs}, this "
+                f"run has {cfg.recovery.mlp_deadband} (--set recovery.mlp_deadband={theirs})")
     rows = []
     if (d / "metrics.jsonl").is_file():
         for line in (d / "metrics.jsonl").read_text().splitlines():

@@ -141,6 +141,9 @@ class Controller:
         self.swing_kp_scale = float(rec["swing_kp_scale"])
         self.level_swing = bool(rec["level_swing"])
         self.mlp_deadband = float(rec.get("mlp_deadband", 0.0))   # absent before session 6
+        if not 0.0 <= self.mlp_deadband < 1.0:
+            raise export_lib.ExportError(f"field 'recovery_json': mlp_deadband must be in "
+                                         f"[0, 1), got {self.mlp_deadband}")
         self.filter_tau_s = float(ex.sensors["filter_tau_s"])
         self.control_hz = float(ex.control_hz)
         self.tau_s = float(ex.walk_tau_s)   # the LIPM time constant (recovery.falling_y)

@@ -80,21 +80,37 @@ def test_export_round_trip_and_runtime_mlp_matches_jax(trained, ppo_env, tmp_pat
     assert np.max(np.abs(jax_a - np_a)) <= 1e-5
     # The controller turns it into A as the env does: θ_target and x_capture through the
     # trigger deadband, then the recovery limits (`env.scale_action`).
-    ctl = runtime.Controller(ex)
-    assert ctl.mlp_deadband == 0.25
+    # The learned net and a louder copy (last layer x 20), so that actions fall on both
+    # sides of the deadband.
     from pushrec_jax.env import scale_action
+    loud = back._replace(weights=tuple(back.weights[:-1]) + (back.weights[-1] * 20.0,),
+                         biases=tuple(back.biases[:-1]) + (back.biases[-1] * 20.0,))
     rng = np.random.default_rng(1)
-    zeroed = 0
-    for k in range(64):
-        theta = rng.normal(size=(3, 2)) * 0.5
-        ws, ps_hip, ps_step = int(rng.integers(4)), rng.integers(2, size=2), bool(rng.integers(2))
-        got = np.stack(ctl.act(theta[0], theta[1], theta[2], ws, ps_hip, ps_step))
-        o = np.concatenate([theta.reshape(6), np.eye(4)[ws], ps_hip, [float(ps_step)]])
-        a = mlp.normalised_action(back, jnp.asarray(o, jnp.float32))
-        want = np.stack(scale_action(ppo_env.cfg, a))
-        np.testing.assert_allclose(got, want, rtol=0, atol=1e-6)
-        zeroed += int(np.sum(got[1:] == 0.0))
-    assert zeroed > 0, "no action fell in the trigger deadband: the check saw only one side"
+    zeroed = passed = 0
+    for k, net_k in enumerate((back, loud)):
+        ctl = runtime.Controller(export.load(
+            export.save(tmp_path / f"net{k}.npz", ppo_env.cfg, robot, net_k), robot))
+        assert ctl.mlp_deadband == 0.25
+        for _ in range(64):
+            theta = rng.normal(size=(3, 2)) * 0.5
+            ws, ps_hip = int(rng.integers(4)), rng.integers(2, size=2)
+            ps_step = bool(rng.integers(2))
+            got = np.stack(ctl.act(theta[0], theta[1], theta[2], ws, ps_hip, ps_step))
+            o = np.concatenate([theta.reshape(6), np.eye(4)[ws], ps_hip, [float(ps_step)]])
+            a = mlp.normalised_action(net_k, jnp.asarray(o, jnp.float32))
+            want = np.stack(scale_action(ppo_env.cfg, a))
+            np.testing.assert_allclose(got, want, rtol=0, atol=1e-6)
+            zeroed += int(np.sum(got[1:] == 0.0))
+            passed += int(np.sum(got[1:] != 0.0))
+    assert zeroed > 0 and passed > 0, (zeroed, passed)
+    # Scoring an export uses the deadband it was trained with (compare.py, push_demo.py),
+    # on the same start states.
+    from pushrec_jax import evaluate
+    assert evaluate.mlp_deadband(str(path)) == 0.25
+    assert evaluate.mlp_deadband("default") is None
+    other = ppo_env.with_mlp_deadband(0.1)
+    assert other.cfg.recovery.mlp_deadband == 0.1 and ppo_env.cfg.recovery.mlp_deadband == 0.25
+    assert other._starts is ppo_env._starts
 
 
 def test_zero_output_mlp_is_the_bare_walk(ppo_env):
@@ -176,6 +192,15 @@ def test_restore_starts_from_the_saved_params(trained, ppo_env, tmp_path):
         ppo.load_restore(tmp_path, dict(whole, hidden=(8, 8)))
     with pytest.raises(config_lib.ConfigError, match="leaves none"):
         ppo.load_restore(tmp_path, dict(whole, num_timesteps=step))
+    # A run trained without the trigger deadband (config.json written before it existed)
+    # is not continued under one: the same network would act differently.
+    meta = {"config": json.loads(config_lib.to_json(ppo_env.cfg))}
+    del meta["config"]["recovery"]["mlp_deadband"]
+    (tmp_path / "config.json").write_text(json.dumps(meta))
+    with pytest.raises(config_lib.ConfigError, match="mlp_deadband=0.0"):
+        ppo.load_restore(tmp_path, whole, ppo_env.cfg)
+    off = config_lib.apply_overrides(ppo_env.cfg, ["recovery.mlp_deadband=0"])
+    assert ppo.load_restore(tmp_path, whole, off).step == step
 
 
 def test_training_state_is_placed_on_brax_pmap_mesh():
