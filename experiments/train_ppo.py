@@ -109,9 +109,8 @@ def build_config(preset: str, overrides):
             ppo_cfg[name] = _parse_like(PPO_DEFAULTS[name], value, key)
         else:
             rest.append(o)
-    cfg = config_lib.apply_overrides(config_lib.Config(), ["push.like_es=true",
-                                                           f"recovery.mlp_deadband={MLP_DEADBAND}",
-                                                           *CONFIG_PRESETS[preset], *rest])
+    base = ["push.like_es=true", f"recovery.mlp_deadband={MLP_DEADBAND}"]
+    cfg = config_lib.apply_overrides(config_lib.Config(), [*base, *CONFIG_PRESETS[preset], *rest])
     cfg = cfg.validate()
     _check_ppo(ppo_cfg)
     return ppo_cfg, cfg

@@ -101,23 +101,26 @@ class PushRecoveryEnv(Env):
     def with_table(self, spec) -> "PushRecoveryEnv":
         """This env (model, start states) with another table discretisation `spec`: the
         table is read only by the policy, so nothing is rebuilt."""
-        import copy
         import dataclasses
 
-        other = copy.copy(self)
-        other.cfg = dataclasses.replace(self.cfg, table=spec).validate()
-        return other
+        return self._with_cfg(dataclasses.replace(self.cfg, table=spec))
 
     def with_mlp_deadband(self, deadband: float) -> "PushRecoveryEnv":
         """This env with another `recovery.mlp_deadband` (an MLP export's own, to score it
         as it was trained): the start states run with A = 0, which the deadband leaves 0,
         so nothing is rebuilt."""
-        import copy
         import dataclasses
 
-        other = copy.copy(self)
         rec = dataclasses.replace(self.cfg.recovery, mlp_deadband=float(deadband))
-        other.cfg = dataclasses.replace(self.cfg, recovery=rec).validate()
+        return self._with_cfg(dataclasses.replace(self.cfg, recovery=rec))
+
+    def _with_cfg(self, cfg) -> "PushRecoveryEnv":
+        """A shallow copy (model, start states shared) under `cfg`, which must not change
+        what the start states depend on."""
+        import copy
+
+        other = copy.copy(self)
+        other.cfg = cfg.validate()
         return other
 
     # --- Brax interface ---------------------------------------------------------------

@@ -94,8 +94,6 @@ def train_policy(env: PushRecoveryEnv, c: dict, progress_fn=None, params_fn=None
 
     brax_pmap_compat()
 
-    import jax
-
     # The policy's layers start small (variance scale POLICY_INIT_SCALE, not LeCun's 1), so
     # the first deterministic policy acts near A = 0: inside the trigger deadband
     # (`recovery.mlp_deadband`), i.e. the bare walk, as the table starts from a known table.
