@@ -3,9 +3,11 @@
     python experiments/train_ppo.py                           # quick: a 2-core CPU, minutes
     python experiments/train_ppo.py --preset gpu --out runs/ppo_gpu
     python experiments/train_ppo.py --set ppo.num_timesteps=200000 --set env.walk=forward
-    # 41 M steps in two calls of <= 600 s: the first is cut by the timeout, the second goes on
-    timeout 590 python experiments/train_ppo.py --preset gpu --out runs/ppo_gpu
-    python experiments/train_ppo.py --preset gpu --restore runs/ppo_gpu --out runs/ppo_gpu
+    # 41 M steps in calls of <= 600 s: each ends at the last evaluation that fits, exports
+    # and scores what it has; the next goes on from there
+    python experiments/train_ppo.py --preset gpu --time-limit 480 --out runs/ppo_gpu
+    python experiments/train_ppo.py --preset gpu --time-limit 480 --restore runs/ppo_gpu \
+        --out runs/ppo_gpu
 
 The policy maps the continuous state S (eq. 8) to the continuous action A (eq. 9); the reward
 is -R (eq. 10) per tick and -fall_penalty * ticks once on a fall, so an episode's return is
@@ -36,7 +38,8 @@ import sys
 PPO_DEFAULTS = dict(
     num_timesteps=40_960, num_envs=32, batch_size=32, num_minibatches=4, unroll_length=10,
     num_updates_per_batch=4, num_evals=4, num_eval_envs=32, learning_rate=3e-4,
-    entropy_cost=1e-3, discounting=0.97, reward_scaling=0.01, hidden=(32, 32), seed=0)
+    entropy_cost=1e-3, discounting=0.97, reward_scaling=0.01, hidden=(32, 32), seed=0,
+    init_std=0.1)
 PRESETS = {
     # A 2-core CPU in minutes: 40,960 env steps (410 trials' worth).
     "quick": {},
@@ -59,6 +62,9 @@ def parse_args(argv):
     p.add_argument("--json", action="store_true", help="print summary.json at the end")
     p.add_argument("--restore", default=None, metavar="DIR",
                    help="continue the PPO run in DIR from its brax_params.pkl")
+    p.add_argument("--time-limit", type=float, default=None, metavar="SECONDS",
+                   help="end training at the last evaluation that fits in SECONDS, then "
+                        "export and score as usual (--restore continues it)")
     args = p.parse_args(argv)
     from pushrec_jax import config as config_lib
     from pushrec_jax import train
@@ -67,6 +73,9 @@ def parse_args(argv):
         if args.preset not in PRESETS:
             raise config_lib.ConfigError(f"unknown preset {args.preset!r} (choose from "
                                          f"{', '.join(PRESETS)})")
+        if args.time_limit is not None and not args.time_limit > 0:
+            raise config_lib.ConfigError(f"--time-limit must be > 0 seconds, got "
+                                         f"{args.time_limit}")
         ppo_cfg, cfg = build_config(args.preset, args.overrides)
         if args.seed is not None:
             ppo_cfg["seed"] = args.seed
@@ -141,7 +150,7 @@ def _check_ppo(c):
         raise ConfigError(f"ppo.batch_size x ppo.num_minibatches ({c['batch_size']} x "
                           f"{c['num_minibatches']}) must be a multiple of ppo.num_envs "
                           f"({c['num_envs']})")
-    for k in ("learning_rate", "reward_scaling"):
+    for k in ("learning_rate", "reward_scaling", "init_std"):
         if not c[k] > 0:
             raise ConfigError(f"ppo.{k} must be > 0, got {c[k]}")
     if not 0 < c["discounting"] <= 1:
@@ -156,7 +165,8 @@ def main(argv=None) -> int:
     from pushrec_jax import ppo
 
     summary = ppo.run(cfg, ppo_cfg, out, progress=not args.no_progress,
-                      figure=not args.no_figure, restore=args.restored)
+                      figure=not args.no_figure, restore=args.restored,
+                      time_limit_s=args.time_limit)
     if args.json:
         print(json.dumps(summary))
     else:

@@ -38,6 +38,8 @@ METRIC_FIELDS = ("step", "eval_return", "eval_fall_rate", "eval_episode_length",
 BRAX_PARAMS = "brax_params.pkl"
 _PARAMS_FORMAT = "pushrec_jax.ppo.brax_params"
 POLICY_INIT_SCALE = 0.1   # the policy MLP's initial weight variance, against LeCun's 1
+# Brax's initial exploration std (pre-tanh): softplus(0) + its min_std 0.001.
+BRAX_INIT_STD = float(np.log(2.0) + 0.001)
 
 
 class RedrawPushWrapper(Wrapper):
@@ -99,12 +101,14 @@ def train_policy(env: PushRecoveryEnv, c: dict, progress_fn=None, params_fn=None
     # (`recovery.mlp_deadband`), i.e. the bare walk, as the table starts from a known table.
     # With LeCun's init the quick run's policy held the hip roll at 0.49 rad standing and
     # fell with no push at all.
-    factory = functools.partial(
+    make_nets = functools.partial(
         ppo_networks.make_ppo_networks,
         policy_hidden_layer_sizes=tuple(c["hidden"]), value_hidden_layer_sizes=(64, 64),
         policy_network_kernel_init_fn=jax.nn.initializers.variance_scaling,
         policy_network_kernel_init_kwargs=dict(scale=POLICY_INIT_SCALE, mode="fan_in",
                                                distribution="uniform"))
+    factory = functools.partial(_networks_with_std, make_nets,
+                                float(c.get("init_std", BRAX_INIT_STD)))
     off = int(step_offset)
     progress = progress_fn or (lambda *_: None)
     make_policy, params, _ = _train(ppo_train, env, c, factory, restore_params,
@@ -112,6 +116,18 @@ def train_policy(env: PushRecoveryEnv, c: dict, progress_fn=None, params_fn=None
                                     functools.partial(_on_params, off, params_fn,
                                                       brax_params_fn))
     return mlp.from_brax(params[0], params[1]), make_policy, params
+
+
+def _networks_with_std(make_nets, init_std, observation_size, action_size, **kw):
+    """Brax's PPO networks whose tanh-normal exploration noise starts at `init_std`
+    (pre-tanh): Brax's std is softplus(raw) + 0.001, about BRAX_INIT_STD at the start; its
+    `var_scale` scales that, and the network still learns the raw part. The policy's mean,
+    hence the deterministic policy that is exported, is untouched."""
+    from brax.training import distribution
+
+    nets = make_nets(observation_size, action_size, **kw)
+    return nets.replace(parametric_action_distribution=distribution.NormalTanhDistribution(
+        event_size=action_size, var_scale=init_std / BRAX_INIT_STD))
 
 
 def _on_params(off, params_fn, brax_params_fn, step, _make_policy, p):
@@ -237,8 +253,13 @@ def continued(c: dict, restore: Restored | None) -> dict:
                 seed=(int(c["seed"]) + restore.step) % 2**31)
 
 
+class _TimeUp(Exception):
+    """Raised from Brax's progress callback to end training at an evaluation (`run`'s
+    `time_limit_s`)."""
+
+
 def run(cfg, c: dict, out, progress: bool = True, figure: bool = True, robot=None,
-        restore: Restored | None = None) -> dict:
+        restore: Restored | None = None, time_limit_s: float | None = None) -> dict:
     """Train, export, score; write the run folder `out`; return the summary.
 
     Brax's params are saved to out/`BRAX_PARAMS` at every evaluation (so a run killed by a
@@ -247,7 +268,12 @@ def run(cfg, c: dict, out, progress: bool = True, figure: bool = True, robot=Non
     state: the optimiser starts afresh), `c["num_timesteps"]` stays the whole run's budget
     (`continued`), and steps and wall clock in metrics, snapshots and the summary count on
     from the earlier run's, whose metrics rows (and snapshots, when `out` is another folder)
-    open this run's, so the curve continues. `out` may be the restored folder itself."""
+    open this run's, so the curve continues. `out` may be the restored folder itself.
+
+    `time_limit_s`: training ends at the first evaluation after which the next one would
+    come past this many seconds of this call (judged by the last interval between two), and
+    the run is finished as usual from that evaluation's params: exported, scored, summed up
+    (`summary["stopped_early"]`); `load_restore` on the folder continues it."""
     from pushrec_jax import train
 
     t_start = time.perf_counter()
@@ -280,7 +306,8 @@ def run(cfg, c: dict, out, progress: bool = True, figure: bool = True, robot=Non
         writer.writerow(row)
     fj.flush()
     fc.flush()
-    last = {"t": time.perf_counter(), "step": off}
+    last = {"t": time.perf_counter(), "step": off, "t_prev": t_start}
+    saved = {"step": off, "params": None}
 
     def on_eval(step, metrics):
         now = time.perf_counter()
@@ -306,21 +333,32 @@ def run(cfg, c: dict, out, progress: bool = True, figure: bool = True, robot=Non
             bar.update(int(step) - bar.n)
             bar.set_postfix(ret=f"{row['eval_return']:.0f}",
                             falls=f"{row['eval_fall_rate']:.0%}")
+        interval = now - last["t_prev"]
+        last["t_prev"] = now
+        if (time_limit_s is not None and saved["params"] is not None
+                and int(step) < off + int(this["num_timesteps"])
+                and now - t_start + interval > time_limit_s):
+            raise _TimeUp
 
     try:
         # The policy at every evaluation, exported: the region-against-budget curves.
         def snapshot(step, pol):
             export.save(out / "snapshots" / f"step_{step:010d}.npz", cfg, env.robot, pol)
 
-        saved = {"step": off}
-
         def keep(step, params):
             save_brax_params(out / BRAX_PARAMS, step, params, c["hidden"])
-            saved["step"] = int(step)
+            saved.update(step=int(step), params=params)
 
-        learned, _, params = train_policy(env, this, on_eval, snapshot,
-                                          restore_params=restore.params if restore else None,
-                                          step_offset=off, brax_params_fn=keep)
+        stopped = False
+        try:
+            learned, _, params = train_policy(
+                env, this, on_eval, snapshot, restore_params=restore.params if restore else None,
+                step_offset=off, brax_params_fn=keep)
+        except _TimeUp:
+            # The evaluation that stopped training saw the params Brax handed over just
+            # before it (`policy_params_fn` runs first): those are the run's.
+            stopped, params = True, saved["params"]
+            learned = mlp.from_brax(params[0], params[1])
         save_brax_params(out / BRAX_PARAMS, saved["step"], params, c["hidden"])
     finally:
         fj.close()
@@ -345,6 +383,7 @@ def run(cfg, c: dict, out, progress: bool = True, figure: bool = True, robot=Non
     summary = {
         "algorithm": "ppo",
         "env_steps": int(rows[-1]["step"]) if rows else 0,
+        "stopped_early": stopped,
         "evals": len(rows),
         # No starting table: the first figure is the bare walk's (a zero action).
         "fitness_first": round(grid_fitness["none"], 4),

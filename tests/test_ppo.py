@@ -153,6 +153,8 @@ def test_mlp_export_with_a_bad_layer_is_refused_naming_it(tmp_path, robot):
     (["--set", "ppo.num_envs=3"], "multiple of ppo.num_envs"),
     (["--set", "ppo.nope=1"], "unknown PPO setting"),
     (["--set", "es.sigma=x"], "es.sigma"),
+    (["--set", "ppo.init_std=0"], "ppo.init_std"),
+    (["--time-limit", "0"], "--time-limit"),
 ])
 def test_cli_bad_input_exits_2_with_one_line(args, words, tmp_path):
     r = subprocess.run([sys.executable, str(ROOT / "experiments" / "train_ppo.py"), *args,
@@ -248,3 +250,56 @@ def test_trigger_deadband_leaves_hip_and_step_off_near_zero():
         with pytest.raises(config_lib.ConfigError, match="mlp_deadband"):
             config_lib.apply_overrides(config_lib.Config(),
                                        [f"recovery.mlp_deadband={bad}"]).validate()
+
+
+def test_exploration_noise_starts_at_init_std():
+    """The policy's tanh-normal noise starts at `init_std` (pre-tanh), not Brax's 0.69;
+    its mean, the exported deterministic policy, is the network's own."""
+    import functools
+
+    from brax.training.agents.ppo import networks as ppo_networks
+
+    from pushrec_jax import ppo
+
+    make = functools.partial(ppo_networks.make_ppo_networks, policy_hidden_layer_sizes=(8,),
+                             value_hidden_layer_sizes=(8,))
+    stds = []
+    for init_std in (ppo.BRAX_INIT_STD, 0.1):
+        nets = ppo._networks_with_std(make, init_std, OBS_SIZE, 6)
+        params = nets.policy_network.init(jax.random.PRNGKey(0))
+        logits = nets.policy_network.apply(None, params, jnp.zeros((1, OBS_SIZE)))
+        dist = nets.parametric_action_distribution.create_dist(logits)
+        loc = jnp.split(logits, 2, axis=-1)[0]
+        np.testing.assert_array_equal(np.asarray(dist.loc), np.asarray(loc))
+        stds.append(np.asarray(dist.scale))
+    # The same network: only the scale differs, by the ratio asked for.
+    np.testing.assert_allclose(stds[1], stds[0] * 0.1 / ppo.BRAX_INIT_STD, rtol=1e-6)
+    assert np.all(np.abs(stds[1] - 0.1) < 0.02), stds[1]
+
+
+def test_time_limit_stops_at_an_evaluation_with_its_params(ppo_env, tmp_path):
+    """`run(time_limit_s=...)` ends training at the first evaluation after step 0, finishes
+    the folder from that evaluation's params (export = saved Brax params), and says so."""
+    import pickle
+
+    from pushrec_jax import ppo
+
+    cfg = config_lib.apply_overrides(ppo_env.cfg, ["train.region_magnitudes=2",
+                                                   "train.region_max_ns=0.5"]).validate()
+    c = dict(TINY, num_timesteps=4800, num_evals=10)
+    s = ppo.run(cfg, c, tmp_path, progress=False, figure=False, robot=ppo_env.robot,
+                time_limit_s=1e-3)
+    rows = [json.loads(ln) for ln in (tmp_path / "metrics.jsonl").read_text().splitlines()]
+    assert s["stopped_early"] is True and len(rows) == 2 and rows[0]["step"] == 0
+    assert s["env_steps"] == rows[1]["step"] < c["num_timesteps"]
+    with open(tmp_path / ppo.BRAX_PARAMS, "rb") as f:
+        blob = pickle.load(f)
+    assert blob["step"] == rows[1]["step"]
+    ex = export.mlp_policy(export.load(tmp_path / "params.npz", ppo_env.robot))
+    want = mlp.from_brax(blob["params"][0], blob["params"][1])
+    for a, b in zip(jax.tree.leaves(ex), jax.tree.leaves(want)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    snaps = sorted(p.name for p in (tmp_path / "snapshots").glob("*.npz"))
+    assert snaps == [f"step_{r['step']:010d}.npz" for r in rows]
+    # What is left of the budget is a restore away.
+    assert ppo.load_restore(tmp_path, c, cfg).step == rows[1]["step"]
