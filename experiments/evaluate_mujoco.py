@@ -1,7 +1,8 @@
-"""Validate an exported table outside MJX: the stability region in native MuJoCo C.
+"""Validate an exported policy outside MJX: the stability region in native MuJoCo C.
 
     python experiments/evaluate_mujoco.py runs/quick/params.npz --json
     python experiments/evaluate_mujoco.py runs/gpu/params.npz --walk forward --phases 4 --json
+    python experiments/evaluate_mujoco.py runs/ppo_quick/params.npz --json     # an MLP
 
 The same push trials as training, twice: in MJX at the training time step (the high level
 in JAX), and in MuJoCo C (`mujoco.mj_step`) at a finer step (`--dt`, default 0.0005 s) with
@@ -25,7 +26,8 @@ def parse(argv):
     from pushrec_jax.config import ConfigError
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("params", metavar="PATH.npz", help="a table exported by train_es.py")
+    p.add_argument("params", metavar="PATH.npz",
+                   help="a table exported by train_es.py or an MLP by train_ppo.py")
     p.add_argument("--walk", choices=("stop", "inplace", "forward"), default=None,
                    help="default: the walk the table was trained on")
     p.add_argument("--dt", type=float, default=0.0005, help="MuJoCo C time step, s")
@@ -70,8 +72,9 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     env = env_lib.PushRecoveryEnv(cfg)
     grid = trial.Grid.for_env(env, args.directions, args.max_ns, args.magnitudes, args.phases)
-    table = export.table_params(ex)
-    mjx_region = trial.stability_region(env, jax.tree.map(lambda x: x[None], table), grid)[0]
+    # A table or an MLP (train_ppo.py's export, its trigger deadband in `cfg.recovery`).
+    pol = export.mlp_policy(ex) if ex.policy_kind == "mlp" else export.table_params(ex)
+    mjx_region = trial.stability_region(env, jax.tree.map(lambda x: x[None], pol), grid)[0]
     t_mjx = time.perf_counter() - t0
     robot = robot_lib.load(dt_s=args.dt)
     ctl = runtime.Controller.load(args.params, robot)

@@ -31,6 +31,29 @@ def test_tiny_grid_in_both_engines(robot, tmp_path):
     assert big["area_ns2_mujoco"] == 0.0 == big["area_ns2_mjx"] and big["retained"] is None
 
 
+def test_mlp_export_in_both_engines(robot, tmp_path):
+    """An MLP export (train_ppo.py's) runs too, with the trigger deadband it was trained
+    with: a net whose outputs sit inside the deadband is the bare walk in both engines."""
+    import jax
+    import jax.numpy as jnp
+
+    from pushrec_jax import mlp
+    from pushrec_jax.env import ACTION_SIZE, OBS_SIZE
+
+    cfg = config_lib.apply_overrides(config_lib.Config(), ["recovery.mlp_deadband=0.25"])
+    key = jax.random.PRNGKey(0)
+    # Hip and step outputs at tanh(0.2) < 0.25 (inside the deadband), p_aux at 0.
+    w = (jax.random.normal(key, (OBS_SIZE, 8)) * 0.1, jnp.zeros((8, 2 * ACTION_SIZE)))
+    b = (jnp.zeros(8), jnp.zeros(2 * ACTION_SIZE).at[2:6].set(0.2))
+    net = mlp.MLPPolicy(jnp.zeros(OBS_SIZE), jnp.ones(OBS_SIZE), w, b)
+    path = export.save(tmp_path / "mlp.npz", cfg, robot, net)
+    out = _run(str(path), "--directions", "4", "--magnitudes", "1", "--max-ns", "0.4", "--json")
+    assert out.returncode == 0, out.stderr[-2000:]
+    r = json.loads(out.stdout)
+    assert r["max_impulse_ns_mjx"] == [0.4] * 4 == r["max_impulse_ns_mujoco"]
+    assert r["retained"] == 1.0
+
+
 def test_bad_input_exits_2(tmp_path):
     bad = tmp_path / "bad.npz"
     bad.write_bytes(b"not an npz")
