@@ -59,21 +59,21 @@ def parse(argv):
 
 
 def main(argv=None) -> int:
-    args, ex, cfg, fine = parse(sys.argv[1:] if argv is None else argv)
+    args, _, cfg, fine = parse(sys.argv[1:] if argv is None else argv)
     from pushrec_jax.jaxsetup import enable_compilation_cache
 
     enable_compilation_cache()
     import jax
 
     from pushrec_jax import env as env_lib
-    from pushrec_jax import evaluate, export, runtime, trial
+    from pushrec_jax import evaluate, runtime, trial
     from pushrec_jax import robot as robot_lib
 
     t0 = time.perf_counter()
     env = env_lib.PushRecoveryEnv(cfg)
     grid = trial.Grid.for_env(env, args.directions, args.max_ns, args.magnitudes, args.phases)
     # A table or an MLP (train_ppo.py's export, its trigger deadband in `cfg.recovery`).
-    pol = export.mlp_policy(ex) if ex.policy_kind == "mlp" else export.table_params(ex)
+    pol, _ = evaluate.named_table(args.params, cfg.table)
     mjx_region = trial.stability_region(env, jax.tree.map(lambda x: x[None], pol), grid)[0]
     t_mjx = time.perf_counter() - t0
     robot = robot_lib.load(dt_s=args.dt)

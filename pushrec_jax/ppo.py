@@ -306,7 +306,7 @@ def run(cfg, c: dict, out, progress: bool = True, figure: bool = True, robot=Non
         writer.writerow(row)
     fj.flush()
     fc.flush()
-    last = {"t": time.perf_counter(), "step": off, "t_prev": t_start}
+    last = {"t": time.perf_counter(), "step": off}
     saved = {"step": off, "params": None}
 
     def on_eval(step, metrics):
@@ -323,6 +323,7 @@ def run(cfg, c: dict, out, progress: bool = True, figure: bool = True, robot=Non
                    # first epoch's includes the compile), and the evaluation's seconds.
                    train_sps=float(metrics.get("training/sps", np.nan)),
                    eval_s=float(metrics.get("eval/epoch_eval_time", np.nan)))
+        interval = now - last["t"]
         last.update(t=now, step=int(step))
         rows.append(row)
         fj.write(json.dumps(row) + "\n")
@@ -333,8 +334,6 @@ def run(cfg, c: dict, out, progress: bool = True, figure: bool = True, robot=Non
             bar.update(int(step) - bar.n)
             bar.set_postfix(ret=f"{row['eval_return']:.0f}",
                             falls=f"{row['eval_fall_rate']:.0%}")
-        interval = now - last["t_prev"]
-        last["t_prev"] = now
         if (time_limit_s is not None and saved["params"] is not None
                 and int(step) < off + int(this["num_timesteps"])
                 and now - t_start + interval > time_limit_s):
