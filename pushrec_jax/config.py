@@ -176,6 +176,10 @@ class RecoveryConfig:
     hip_arms: bool = False             # swing the arms with θ_target (off on the real robot)
     swing_kp_scale: float = 0.6        # step: swing-leg servo gain during a capture step
     level_swing: bool = True           # step: level the swing foot with θ_IMU (Sec. II.C)
+    # step: a capture step under way takes up an axis (sagittal, lateral) its latched
+    # x_capture left at 0 once the table asks for it, re-aiming the foot in the air: a push's
+    # direction shows in θ_gyro a few ticks apart (docs/RECOVERY.md, session 8).
+    step_add_axis: bool = True
     # A continuous policy (the MLP) never outputs an exact 0, and any nonzero θ_target or
     # x_capture fires its strategy. Below this share of the normalised action the two are 0
     # (off), above it rescaled to the full range: the MLP can leave them off, as the table's

@@ -145,6 +145,7 @@ def mujoco_trials(cfg, controller, pushes_ns, phase_ticks=(0,), robot=None, warm
             p_aux=jnp.asarray(out.p_aux, jnp.float32),
             step_override=jnp.asarray(out.step_override),
             step_target=jnp.asarray(out.step_target, jnp.float32),
+            step_update=jnp.asarray(out.step_update),
             swing_leg=jnp.asarray(out.swing_leg, jnp.int32),
             swing_kp_scale=jnp.asarray(out.swing_kp_scale, jnp.float32),
             hip_offset=jnp.asarray(out.hip_offset, jnp.float32),

@@ -10,8 +10,10 @@
 - step: a nonzero x_capture starts PS_step = 1 and overrides the next footstep (eq. 6): the
   swing foot lands at the body point + x_capture. The swing leg is chosen so that the pivot
   foot (the one the robot is falling onto) never steps; in single support the support foot
-  is the pivot, so the airborne foot is retargeted at once. During the capture step the
-  swing foot is levelled with θ_IMU and its leg's servo gain is lowered.
+  is the pivot, so the airborne foot is retargeted at once. x_capture is latched when the
+  step fires, except that an axis it left at 0 is taken up once the table asks for it
+  (`step_add_axis`: the foot in the air is re-aimed). During the capture step the swing foot
+  is levelled with θ_IMU and its leg's servo gain is lowered.
 """
 
 from __future__ import annotations
@@ -56,12 +58,14 @@ def choose_swing_leg(ws, support, fall_y):
     """The leg that steps: never the pivot foot.
 
     In DS1 / SS the support foot is the pivot, so the other (airborne or lifting) leg steps.
-    In STOP and DS2 the pivot is the foot on the side the robot is falling toward
-    (`fall_y` > 0: toward +y, the left foot), so the other leg steps.
+    In DS2 the foot that has just landed takes the weight: it is the pivot and the old support
+    foot steps, as the walk's next step would. In STOP the pivot is the foot on the side the
+    robot is falling toward (`fall_y` > 0: toward +y, the left foot), so the other leg steps.
     """
     pivot_by_fall = jnp.where(fall_y > 0, walk_lib.LEFT, walk_lib.RIGHT)
     single = (ws == walk_lib.DS1) | (ws == walk_lib.SS)
-    pivot = jnp.where(single, support, pivot_by_fall)
+    pivot = jnp.where(single, support,
+                      jnp.where(ws == walk_lib.DS2, 1 - support, pivot_by_fall))
     return (1 - pivot).astype(jnp.int32)
 
 
@@ -108,6 +112,10 @@ def step(cfg: RecoveryConfig, state: RecoveryState, action: Action, hip_q, walk_
     ps_step = (state.ps_step | step_fire) & ~finished
     started = started & ps_step
     pending = ps_step & ~started
+    # Under way, an axis the latched x_capture left at 0 is taken up when the table asks.
+    added = (target_step == 0.0) & (action.x_capture != 0.0) & cfg.step_add_axis
+    update = ps_step & started & ~step_fire & jnp.any(added)
+    target_step = jnp.where(update & added, action.x_capture, target_step)
 
     inputs = walk_lib.WalkInputs.zero()._replace(
         p_aux=action.p_aux,
@@ -118,6 +126,7 @@ def step(cfg: RecoveryConfig, state: RecoveryState, action: Action, hip_q, walk_
         hip_offset=jnp.asarray(HIP_SIGN) * hip_offset,
         swing_level=jnp.where(ps_step & cfg.level_swing, 1.0, 0.0) * jnp.ones(2),
         arm_offset=hip_offset if cfg.hip_arms else jnp.zeros(2),  # arms swing with the bend
+        step_update=update,
     )
     new = RecoveryState(phase.astype(jnp.int32), target, start, t, ps_step, target_step,
                         leg.astype(jnp.int32), started)

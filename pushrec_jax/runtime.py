@@ -9,6 +9,7 @@ back:
     out = ctl.step(gyro, accel, joint_angles, WalkPhase(ws, support, on_capture_step), dt)
     # out.p_aux -> the walk's auxiliary ZMP; out.hip_offset -> hip pitch / roll joints;
     # out.step_override, out.step_target, out.swing_leg -> the next footstep;
+    # out.step_update -> re-aim the capture step under way at out.step_target;
     # out.swing_kp_scale, out.swing_level -> the capture step's swing leg.
 
 It computes, in float64, exactly what the JAX controller computes in a trial
@@ -57,6 +58,7 @@ class Output(NamedTuple):
     swing_leg: int             # the leg that makes the capture step (-1: none yet)
     step_override: bool        # the next footstep goes to step_target
     step_target: np.ndarray    # (2,) m, latched x_capture from the body point
+    step_update: bool          # the capture step under way is re-aimed at step_target
     hip_offset: np.ndarray     # (2,) rad, hip pitch and roll joint offsets
     swing_kp_scale: float      # swing-leg servo gain scale during the capture step
     swing_level: np.ndarray    # (2,) share of θ_IMU the swing foot levels out
@@ -140,6 +142,8 @@ class Controller:
         self.hip_arms = bool(rec["hip_arms"])
         self.swing_kp_scale = float(rec["swing_kp_scale"])
         self.level_swing = bool(rec["level_swing"])
+        # Absent before session 8: those exports get the default, as `config.from_dict` gives.
+        self.step_add_axis = bool(rec.get("step_add_axis", True))
         self.mlp_deadband = float(rec.get("mlp_deadband", 0.0))   # absent before session 6
         if not 0.0 <= self.mlp_deadband < 1.0:
             raise export_lib.ExportError(f"field 'recovery_json': mlp_deadband must be in "
@@ -213,7 +217,12 @@ class Controller:
         return u[0], u[1], u[2]
 
     def _swing_leg(self, ws, support, fall_y):
-        pivot = support if ws in (DS1, SS) else (LEFT if fall_y > 0 else RIGHT)
+        if ws in (DS1, SS):
+            pivot = support
+        elif ws == DS2:
+            pivot = 1 - support          # the foot that has just landed
+        else:
+            pivot = LEFT if fall_y > 0 else RIGHT
         return 1 - pivot
 
     def strategies(self, theta_target, x_capture, hip_q, phase: WalkPhase, dt_s, fall_y=0.0):
@@ -243,8 +252,13 @@ class Controller:
         self.ps_step = (self.ps_step or step_fire) and not finished
         self.step_started = started and self.ps_step
         pending = self.ps_step and not self.step_started
+        added = (self.step_target == 0.0) & (np.asarray(x_capture) != 0.0) & self.step_add_axis
+        update = self.ps_step and self.step_started and not step_fire and bool(np.any(added))
+        if update:
+            self.step_target = np.where(added, np.asarray(x_capture, np.float64),
+                                        self.step_target)
         level = (1.0 if (self.ps_step and self.level_swing) else 0.0) * np.ones(2)
-        return pending, HIP_SIGN * hip_bend, level, hip_bend
+        return pending, update, HIP_SIGN * hip_bend, level, hip_bend
 
     # --- one tick --------------------------------------------------------------------------
     def step(self, gyro, accel, joint_angles, walk_phase: WalkPhase, dt_s: float | None = None
@@ -260,9 +274,9 @@ class Controller:
         hip_q = np.array([(q[2] + q[8]) / 2, (q[1] + q[7]) / 2])
         # recovery.falling_y: the lateral tilt τ seconds ahead, toward +y.
         fall_y = -(theta_imu[0] + np.float32(self.tau_s) * theta_gyro[0])
-        pending, hip_offset, level, _ = self.strategies(theta_target, x_capture, hip_q,
-                                                        walk_phase, dt, fall_y)
+        pending, update, hip_offset, level, _ = self.strategies(theta_target, x_capture, hip_q,
+                                                                walk_phase, dt, fall_y)
         return Output(p_aux, theta_target, x_capture, (self.hip_phase == GOING).astype(np.int64),
                       bool(self.ps_step), int(self.swing_leg), bool(pending),
-                      self.step_target.copy(), hip_offset, self.swing_kp_scale, level,
+                      self.step_target.copy(), update, hip_offset, self.swing_kp_scale, level,
                       theta_imu, theta_gyro, theta_foot)

@@ -143,12 +143,14 @@ class WalkInputs(NamedTuple):
     foot_rpy: jnp.ndarray        # (2, 3) foot orientation corrections (walk frame), rad
     swing_level: jnp.ndarray     # (2,) share of θ_IMU (roll, pitch) to level the swing foot by
     arm_offset: jnp.ndarray      # (2,) added to both shoulders: pitch, roll (outward +), rad
+    step_update: jnp.ndarray     # bool: re-aim the override step under way at step_target
 
     @staticmethod
     def zero() -> "WalkInputs":
         z = lambda *s: jnp.zeros(s, jnp.float32)  # noqa: E731
         return WalkInputs(z(2), jnp.asarray(False), z(2), jnp.asarray(-1, jnp.int32),
-                          jnp.asarray(1.0, jnp.float32), z(2), z(3), z(2, 3), z(2), z(2))
+                          jnp.asarray(1.0, jnp.float32), z(2), z(3), z(2, 3), z(2), z(2),
+                          jnp.asarray(False))
 
 
 class WalkState(NamedTuple):
@@ -313,10 +315,12 @@ def walk_step(p: WalkParams, state: WalkState, command: WalkCommand, inputs: Wal
         aux_disp=state.aux_disp, aux_vel=state.aux_vel,
     )
     # A capture step arriving before the swing foot has landed retargets it at once (the
-    # support foot, the pivot, stays down); the torso re-plans from where it is now.
+    # support foot, the pivot, stays down), as does a re-aimed capture step under way
+    # (`step_update`); the torso re-plans from where it is now.
     s = new_state
     ph_now = s.t / s.t_step
-    retarget = (override & s.active & ~start & ~s.overridden & (ph_now < p.ph2)
+    retarget = (((override & ~s.overridden) | (inputs.step_update & s.overridden))
+                & s.active & ~start & (ph_now < p.ph2)
                 & ((inputs.swing_leg < 0) | (inputs.swing_leg == 1 - s.support)))
     x_now, _, _ = lipm.torso_at(s.t, s.zmp, s.coeffs, p.tau)
     yaw_now = s.torso_start[2] + (s.torso_end[2] - s.torso_start[2]) * ph_now

@@ -1,5 +1,7 @@
 """The strategies' phase logic, without physics: PS_hip, PS_step and the swing-leg choice."""
 
+import dataclasses
+
 import jax.numpy as jnp
 import numpy as np
 
@@ -60,9 +62,66 @@ def test_pivot_foot_never_steps():
         for fall_y in (-1.0, 1.0):
             leg = recovery.choose_swing_leg(walk.SS, support, fall_y)
             assert int(leg) == 1 - support
-    # Double support / STOP: the foot on the falling side is the pivot.
+    # STOP: the foot on the falling side is the pivot.
     assert int(recovery.choose_swing_leg(walk.STOP, walk.LEFT, 1.0)) == walk.RIGHT
-    assert int(recovery.choose_swing_leg(walk.DS2, walk.LEFT, -1.0)) == walk.LEFT
+    assert int(recovery.choose_swing_leg(walk.STOP, walk.LEFT, -1.0)) == walk.LEFT
+    # DS2: the foot that has just landed takes the weight whatever the lateral fall, so the
+    # old support foot steps (a push from behind in DS2 made the landed foot step again).
+    for support in (walk.LEFT, walk.RIGHT):
+        for fall_y in (-1.0, 1.0):
+            assert int(recovery.choose_swing_leg(walk.DS2, support, fall_y)) == support
+
+
+def _under_way(walk_params, capture, cfg=CFG):
+    """A capture step fired from STOP with `capture` and taken on by the walk."""
+    wstate = walk.initial_state(walk_params)
+    state, inputs = recovery.step(cfg, recovery.initial_state(), _action(capture=capture),
+                                  jnp.zeros(2), wstate, walk.STOP, DT)
+    wstate, _ = walk.walk_step(walk_params, wstate, walk.WalkCommand.make(walk=False), inputs,
+                               None, DT)
+    state, inputs = recovery.step(cfg, state, _action(), jnp.zeros(2), wstate, walk.DS1, DT)
+    assert bool(state.step_started) and not bool(inputs.step_update)
+    return state, wstate
+
+
+def test_step_under_way_takes_up_a_late_axis(walk_params):
+    # Fired from behind only; the lateral fall shows a few ticks later.
+    state, wstate = _under_way(walk_params, (0.04, 0.0))
+    new, inputs = recovery.step(CFG, state, _action(capture=(0.02, 0.06)), jnp.zeros(2),
+                                wstate, walk.SS, DT)
+    assert bool(inputs.step_update)
+    np.testing.assert_allclose(inputs.step_target, [0.04, 0.06])   # sagittal stays latched
+    # Both axes set: later readings change nothing.
+    _, inputs = recovery.step(CFG, new, _action(capture=(0.09, -0.03)), jnp.zeros(2), wstate,
+                              walk.SS, DT)
+    assert not bool(inputs.step_update)
+    np.testing.assert_allclose(inputs.step_target, [0.04, 0.06])
+    # Switched off, the step stays latched.
+    off = dataclasses.replace(CFG, step_add_axis=False)
+    state, wstate = _under_way(walk_params, (0.04, 0.0), off)
+    _, inputs = recovery.step(off, state, _action(capture=(0.02, 0.06)), jnp.zeros(2), wstate,
+                              walk.SS, DT)
+    assert not bool(inputs.step_update)
+    np.testing.assert_allclose(inputs.step_target, [0.04, 0.0])
+
+
+def test_walk_re_aims_the_capture_foot_in_the_air(walk_params):
+    state, wstate = _under_way(walk_params, (0.04, 0.0))
+    command = walk.WalkCommand.make(walk=False)
+    hold = lambda w, i: walk.walk_step(walk_params, w, command, i, None, DT)[0]  # noqa: E731
+    _, inputs = recovery.step(CFG, state, _action(), jnp.zeros(2), wstate, walk.SS, DT)
+    for _ in range(3):                         # into single support, foot in the air
+        wstate = hold(wstate, inputs)
+    before = np.asarray(wstate.swing_end)
+    _, up = recovery.step(CFG, state, _action(capture=(0.0, 0.06)), jnp.zeros(2), wstate,
+                          walk.SS, DT)
+    assert bool(up.step_update)
+    kept, moved = hold(wstate, inputs), hold(wstate, up)
+    np.testing.assert_array_equal(np.asarray(kept.swing_end), before)
+    # The left foot steps (no lateral fall: the right one is the pivot), re-aimed outward.
+    assert int(wstate.support) == walk.RIGHT
+    assert float(moved.swing_end[1]) > before[1] + 0.03
+    assert int(moved.support) == int(wstate.support) and bool(moved.overridden)
 
 
 def test_zero_action_gives_the_bare_walks_inputs(walk_params):
