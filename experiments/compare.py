@@ -83,6 +83,20 @@ def parse(argv):
     return args
 
 
+def batches(items) -> dict:
+    """items: (key, policy, how) -> {(kind, how, parameter shapes): [(key, policy)]}: the
+    policies that stack into one batch (one kind, one table spec or deadband, and one set of
+    parameter shapes: MLPs of two widths do not stack)."""
+    import numpy as np
+    from jax import tree
+
+    groups: dict = {}
+    for key, pol, how in items:
+        shapes = tuple(np.shape(x) for x in tree.leaves(pol))
+        groups.setdefault((type(pol).__name__, how, shapes), []).append((key, pol))
+    return groups
+
+
 def budget(run_dir: Path, snapshot: Path) -> int:
     """Environment steps (control ticks of trials) trained on when `snapshot` was taken."""
     m = re.fullmatch(r"step_(\d+)\.npz", snapshot.name)
@@ -137,13 +151,9 @@ def main(argv=None) -> int:
         return pol, (spec if is_table else evaluate.mlp_deadband(name))
 
     def regions(walk, items):
-        """items: list of (key, policy, how) -> {key: Region}, one batch per kind and
-        table spec or deadband."""
-        groups: dict = {}
-        for key, pol, how in items:
-            groups.setdefault((type(pol).__name__, how), []).append((key, pol))
+        """items: list of (key, policy, how) -> {key: Region}, one batch each (`batches`)."""
         out = {}
-        for (kind, how), members in groups.items():
+        for (kind, how, _), members in batches(items).items():
             env = (envs[walk].with_table(how) if kind == "TableParams"
                    else envs[walk].with_mlp_deadband(how))
             batch = jax.tree.map(lambda *x: jnp.stack(x), *[m[1] for m in members])
