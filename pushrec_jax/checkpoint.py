@@ -39,20 +39,32 @@ def save(path: str | os.PathLike, state, episode: int, config_json: str) -> Path
     return export.write_npz_atomic(path, arrays)
 
 
-def check_config(path: str | os.PathLike, config_json: str) -> None:
-    """Refuse (CheckpointError) a checkpoint written under another config: cheap, so a
-    resume can say so before anything compiles."""
+def same_run(config_a: str, config_b: str) -> bool:
+    """Whether two configs (JSON) describe one run: equal but for `train.episodes`, which
+    only says where the loop stops (episode keys, the optimiser and its hyper-parameters do
+    not depend on it), so a finished run resumed with more episodes goes on."""
+    def key(text):
+        d = json.loads(text)
+        d.get("train", {}).pop("episodes", None)
+        return d
+    return key(config_a) == key(config_b)
+
+
+def check_config(path: str | os.PathLike, config_json: str) -> int:
+    """The episode a checkpoint reached; refuse (CheckpointError) one written under another
+    config (`same_run`): cheap, so a resume can say so before anything compiles."""
     path = Path(path)
     try:
         with np.load(path, allow_pickle=False) as z:
-            written = str(z["config_json"])
+            written, episode = str(z["config_json"]), int(z["episode"])
     except FileNotFoundError:
         raise CheckpointError(f"{path}: no checkpoint to resume from") from None
     except (zipfile.BadZipFile, OSError, ValueError, EOFError, KeyError):
         raise CheckpointError(f"{path}: not a readable checkpoint (truncated?)") from None
-    if json.loads(written) != json.loads(config_json):
+    if not same_run(written, config_json):
         raise CheckpointError(f"{path}: written by a run with another config; resume with the "
                               f"same --preset and --set, or use a new --out")
+    return episode
 
 
 def load(path: str | os.PathLike, template, config_json: str):
@@ -71,7 +83,7 @@ def load(path: str | os.PathLike, template, config_json: str):
     for k in ("n_leaves", "episode", "config_json"):
         if k not in raw:
             raise CheckpointError(f"{path}: missing field '{k}'")
-    if json.loads(str(raw["config_json"])) != json.loads(config_json):
+    if not same_run(str(raw["config_json"]), config_json):
         raise CheckpointError(f"{path}: written by a run with another config; resume with the "
                               f"same --preset and --set, or use a new --out")
     leaves, treedef = jax.tree.flatten(template)

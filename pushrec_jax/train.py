@@ -320,6 +320,7 @@ class Best(NamedTuple):
 
 class RunResult(NamedTuple):
     trainer: Trainer
+    cfg: Config                       # the run's (the trainer's, but for train.episodes)
     state: es.ESState
     rows: list
     wall_s: float
@@ -341,16 +342,22 @@ def train(cfg: Config, out: str | os.PathLike, seed: int = 0, resume: bool = Fal
     """Run (or resume) the episode loop, writing metrics and checkpoints under `out`.
 
     `stop_after` ends the loop after that many episodes in total (as if interrupted); the
-    checkpoint then holds the state reached. Pass a `trainer` built for the same `cfg` to
-    reuse its compiled `train_step`.
+    checkpoint then holds the state reached. A resume may raise `train.episodes` (the
+    only field it may change, `checkpoint.same_run`) to go on past a finished run; the rows'
+    wall clock counts on from the earlier calls. Pass a `trainer` built for the same `cfg`
+    to reuse its compiled `train_step`.
     """
     t_start = time.perf_counter()
     out = check_out_dir(out)
     cfg_json = config_lib.to_json(cfg)
     ckpt = out / "checkpoint.npz"
     if resume and ckpt.is_file():
-        checkpoint.check_config(ckpt, cfg_json)     # before anything compiles
-    if trainer is not None and config_lib.to_json(trainer.cfg) != cfg_json:
+        reached = checkpoint.check_config(ckpt, cfg_json)     # before anything compiles
+        if reached > cfg.train.episodes:
+            raise ConfigError(f"train.episodes={cfg.train.episodes} is fewer than the "
+                              f"{reached} episodes {ckpt} has reached")
+    if trainer is not None and not checkpoint.same_run(config_lib.to_json(trainer.cfg),
+                                                       cfg_json):
         raise ConfigError("train: the trainer passed in was built for another config")
     trainer = trainer or Trainer(cfg, robot)
     state, start = trainer.init(), 0
@@ -363,6 +370,8 @@ def train(cfg: Config, out: str | os.PathLike, seed: int = 0, resume: bool = Fal
         state, best = loaded if validate else (loaded, None)
         state = trainer.place(state)
         rows = [r for r in _read_metrics(out) if r["episode"] < start]
+        if rows:     # wall clock counts on from the run's earlier calls
+            t_start -= rows[-1]["wall_s"]
     t_val0 = time.perf_counter()
     if validate and best is None:
         # The start, scored before any episode: the table to beat. (The first call of the
@@ -418,7 +427,7 @@ def train(cfg: Config, out: str | os.PathLike, seed: int = 0, resume: bool = Fal
                             trainer.env.robot, trainer.table(state))
     if bar is not None:
         bar.close()
-    return RunResult(trainer, state, rows, time.perf_counter() - t_start, compile_s, best)
+    return RunResult(trainer, cfg, state, rows, time.perf_counter() - t_start, compile_s, best)
 
 
 class SweepResult(NamedTuple):
@@ -487,7 +496,7 @@ def region_grid(cfg: Config, env: PushRecoveryEnv) -> trial.Grid:
 def finish(run: RunResult, out: str | os.PathLike, seed: int, figure: bool = True) -> dict:
     """Export the table, compare regions (none / default / learned), write summary.json."""
     out = Path(out)
-    trainer, cfg = run.trainer, run.trainer.cfg
+    trainer, cfg = run.trainer, run.cfg
     learned = run.learned
     export.save(out / "params.npz", cfg, trainer.env.robot, learned)
     tables = {"none": policy.zeros(cfg.table), "default": policy.default_table(cfg.table),

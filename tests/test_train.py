@@ -67,6 +67,25 @@ def test_resume_matches_an_uninterrupted_run(full_run, trainer, tiny_cfg, tmp_pa
         train.train(other, tmp_path, seed=3, resume=True, progress=False)
 
 
+def test_a_finished_run_resumed_with_more_episodes_goes_on(full_run, trainer, tiny_cfg,
+                                                          tmp_path):
+    _, run = full_run
+    short = train.preset_config("quick", TINY + ["train.episodes=2"])
+    train.train(short, tmp_path, seed=3, progress=False, trainer=trainer)
+    with pytest.raises(ConfigError, match="fewer than the 2 episodes"):
+        train.train(train.preset_config("quick", TINY + ["train.episodes=1"]), tmp_path,
+                    seed=3, resume=True, progress=False, trainer=trainer)
+    more = train.train(tiny_cfg, tmp_path, seed=3, resume=True, progress=False,
+                       trainer=trainer)
+    np.testing.assert_array_equal(np.asarray(more.state.mean), np.asarray(run.state.mean))
+    assert [r["episode"] for r in more.rows] == [0, 1, 2, 3]
+    walls = [r["wall_s"] for r in more.rows]
+    assert walls == sorted(walls)            # the clock counts on over the two calls
+    assert more.cfg.train.episodes == 4
+    assert json.loads((tmp_path / "config.json").read_text())["train"]["episodes"] == 4
+    assert trainer.compilations() == 3
+
+
 def test_export_round_trip_is_exact(full_run, trainer, robot, tmp_path):
     _, run = full_run
     table = trainer.table(run.state)
