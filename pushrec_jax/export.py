@@ -345,6 +345,49 @@ def _check_mlp(raw, n_layers, where) -> dict:
     return out
 
 
+def merge_stop_cells(standing: str | os.PathLike, walking: str | os.PathLike,
+                     out: str | os.PathLike) -> Path:
+    """Write one export for standing and walking (`policy.with_stop_cells`): the `walking`
+    export with its STOP cells from the `standing` one, everything else (the config
+    included) kept from `walking`. Both must be tables of one spec with a walk-state axis,
+    for one robot, control rate and controller (recovery, walk and sensors as this code
+    reads them: a field an older export lacks takes its default); `ExportError` says in
+    one line what differs. The output is written atomically, so `out` may be an input."""
+    from pushrec_jax import config as config_lib
+    from pushrec_jax import policy
+
+    st, wk = load(standing), load(walking)
+    pair = f"{standing} and {walking}"
+    for path, ex in ((standing, st), (walking, wk)):
+        if ex.policy_kind != "table":
+            raise ExportError(f"{path}: policy_kind is {ex.policy_kind!r}, only tables merge")
+    spec = table_spec(wk)
+    if table_spec(st) != spec:
+        raise ExportError(f"{pair}: the tables have different bins or phases")
+    if not spec.use_ws:
+        raise ExportError(f"{walking}: field 'table_use_ws' is false: the table has no STOP "
+                          f"cells to merge")
+    same = [("robot_mjcf_sha256", st.robot_mjcf_sha256, wk.robot_mjcf_sha256),
+            ("control_hz", st.control_hz, wk.control_hz), ("dt_s", st.dt_s, wk.dt_s)]
+    for field, cls in (("recovery", config_lib.RecoveryConfig),
+                       ("walk", config_lib.WalkConfig), ("sensors", config_lib.SensorConfig)):
+        try:
+            same.append((f"{field}_json", config_lib.from_dict(cls, getattr(st, field)),
+                         config_lib.from_dict(cls, getattr(wk, field))))
+        except (config_lib.ConfigError, TypeError) as err:
+            raise ExportError(f"{pair}: field '{field}_json' does not parse: {err}") from None
+    for field, a, b in same:
+        if a != b:
+            raise ExportError(f"{pair}: field '{field}' differs (trained for another robot "
+                              f"or controller)")
+    with np.load(walking, allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    merged = policy.with_stop_cells(table_params(wk), table_params(st), spec)
+    for n in TABLE_FIELDS:
+        arrays[f"table_{n}"] = np.asarray(getattr(merged, n), np.float32)
+    return write_npz_atomic(out, arrays)
+
+
 def mlp_policy(ex: Export):
     """The MLP as an `mlp.MLPPolicy` of JAX arrays."""
     import jax.numpy as jnp

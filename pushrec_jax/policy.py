@@ -96,6 +96,22 @@ def default_table(spec: TableSpec) -> TableParams:
     return TableParams(*(tile(p[k]) for k in range(4)))
 
 
+def with_stop_cells(walking: TableParams, standing: TableParams, spec: TableSpec) -> TableParams:
+    """One table for standing and walking: `walking` with its STOP cells (WS = STOP, the
+    robot standing still) taken from `standing`.
+
+    A run pushed only while walking never visits its STOP cells, so the optimiser leaves
+    them wherever its noise took them; a run pushed standing trains them. The other cells
+    stay `walking`'s: a standing robot leaves STOP as soon as it takes a capture step, and
+    those cells were trained by walking pushes (docs/TRAINING.md, merged tables)."""
+    if not spec.use_ws:
+        raise ValueError("with_stop_cells: the table has no walk-state axis (table.use_ws)")
+    from pushrec_jax.walk import STOP
+
+    stop = (np.arange(4) == STOP).reshape(1, 1, 1, 4, 1, 1, 1, 1, 1)
+    return jax.tree.map(lambda w, s: jnp.where(stop, s, w), walking, standing)
+
+
 def channel_inputs(obs: Observation) -> jnp.ndarray:
     """(channel, input): the observation signed as "falling toward +x / +y" per channel.
 
