@@ -108,8 +108,9 @@ def with_stop_cells(walking: TableParams, standing: TableParams, spec: TableSpec
         raise ValueError("with_stop_cells: the table has no walk-state axis (table.use_ws)")
     from pushrec_jax.walk import STOP
 
-    stop = (np.arange(4) == STOP).reshape(1, 1, 1, 4, 1, 1, 1, 1, 1)
-    return jax.tree.map(lambda w, s: jnp.where(stop, s, w), walking, standing)
+    # Cells are (imu, gyro, foot, ws, ps_hip, ps_step): WS is axis 3.
+    return jax.tree.map(lambda w, s: jnp.asarray(w).at[:, :, :, STOP].set(s[:, :, :, STOP]),
+                        walking, standing)
 
 
 def channel_inputs(obs: Observation) -> jnp.ndarray:
