@@ -268,6 +268,9 @@ class ESConfig:
     # starting values (the default table's hip is off: perturbing it away from its bound
     # only ever turns it on, see docs/TRAINING.md).
     learn: tuple[str, ...] = ("ankle", "hip", "step")
+    # Update each table entry only from the candidates whose trials read its cell (es.py,
+    # visited entries): a large table's cells that few trials reach stop drifting with noise.
+    visited_only: bool = False
 
     @property
     def pushes(self) -> int:
@@ -295,6 +298,9 @@ class ESConfig:
                 or len(set(self.learn)) != len(self.learn):
             raise ConfigError(f"es.learn must be a non-empty list of distinct controllers from "
                               f"{list(known)}, got {list(self.learn)!r}")
+        if not isinstance(self.visited_only, bool):
+            raise ConfigError(f"es.visited_only must be true or false, got "
+                              f"{self.visited_only!r}")
         if not (0 <= self.impulse_min_ns <= self.impulse_max_ns):
             raise ConfigError(f"es: need 0 <= impulse_min_ns <= impulse_max_ns, got "
                               f"{self.impulse_min_ns!r}, {self.impulse_max_ns!r}")

@@ -29,6 +29,15 @@ x + σ·scale·ε_i; with w_i the centred ranks of the fitness in [-0.5, 0.5],
 
 Both hand -ascent to the optax transformation (a minimiser): the one place the sign flips.
 
+Visited entries (`tell(..., visited=)`). A table entry a candidate's trials never read
+cannot have changed that candidate's fitness, so its perturbation there is pure noise in
+the estimate. Whether a trial reads a cell depends only on what happened before it first
+did, so on nothing that cell holds: leaving such (candidate, entry) pairs out removes noise
+without biasing the estimate (up to the O(1/pop_size) coupling of the ranks). With
+`visited` (pop_size, n) in {0, 1}: openes sums w_i ε_i over the candidates that read entry
+n only; kohl_stone forms its three groups from them only, so an entry no candidate read has
+A_n = 0. The tables of `train.py` pass the cells the trials read (`es.visited_only`).
+
 NaN safety: a non-finite fitness counts as worse than every finite one in its batch; with no
 finite fitness, no usable direction, or a non-finite result, `tell` keeps the mean and the
 optimiser state (only `generation` advances). NaN never reaches `state.mean`.
@@ -182,7 +191,7 @@ def _clean_fitness(fitness: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
     return jnp.where(any_finite, f, 0.0), any_finite
 
 
-def _kohl_stone_direction(state: ESState, cand, f, hyper: ESHyper) -> jnp.ndarray:
+def _kohl_stone_direction(state: ESState, cand, f, hyper: ESHyper, visited=None) -> jnp.ndarray:
     eps = hyper.sigma * state.scale
     d = cand - state.mean
     # A zero perturbation reproduces the mean exactly (see ask), so any clear difference is a
@@ -190,6 +199,8 @@ def _kohl_stone_direction(state: ESState, cand, f, hyper: ESHyper) -> jnp.ndarra
     # (mean on the bound) was evaluated at the mean, and counts as 0.
     tol = 1e-2 * eps
     groups = jnp.stack([d < -tol, jnp.abs(d) <= tol, d > tol]).astype(jnp.float32)  # (3, p, n)
+    if visited is not None:
+        groups = groups * visited[None]
     count = groups.sum(1)
     avg = jnp.einsum("gpn,p->gn", groups, f) / jnp.maximum(count, 1.0)
     (a_m, a_0, a_p), (h_m, h_0, h_p) = avg, count > 0
@@ -211,23 +222,33 @@ def _centred_ranks(f: jnp.ndarray) -> jnp.ndarray:
     return rank.astype(jnp.float32) / (f.shape[0] - 1) - 0.5
 
 
-def _openes_gradient(state: ESState, cand, f, hyper: ESHyper) -> jnp.ndarray:
+def _openes_gradient(state: ESState, cand, f, hyper: ESHyper, visited=None) -> jnp.ndarray:
     step = hyper.sigma * state.scale
     safe = jnp.where(step > 0, step, 1.0)
     eps = jnp.where(step > 0, (cand - state.mean) / safe, 0.0)   # clipped ones: biased, bounded
+    if visited is not None:
+        eps = eps * visited
     w = _centred_ranks(f)
     sigma = jnp.where(hyper.sigma > 0, hyper.sigma, jnp.inf)       # σ = 0: no information
     return (w @ eps) / (f.shape[0] * sigma)
 
 
-def tell(strategy: Strategy, state: ESState, candidates, fitness, hyper: ESHyper) -> ESState:
-    """One update from `ask`'s candidates (pop_size, n) and their fitness (pop_size,)."""
+def tell(strategy: Strategy, state: ESState, candidates, fitness, hyper: ESHyper,
+         visited=None) -> ESState:
+    """One update from `ask`'s candidates (pop_size, n) and their fitness (pop_size,).
+    `visited` (pop_size, n), optional: 1 where the candidate's trials read the entry, 0
+    where they cannot have depended on it (see the module's doc)."""
     cand = jnp.asarray(candidates, jnp.float32)
     f, any_finite = _clean_fitness(fitness)
+    if visited is not None:
+        visited = jnp.asarray(visited, jnp.float32)
+        if visited.shape != cand.shape:
+            raise ValueError(f"es.tell: visited must have the candidates' shape {cand.shape}, "
+                             f"got {visited.shape}")
     if strategy.kind == "kohl_stone":
-        ascent = _kohl_stone_direction(state, cand, f, hyper)
+        ascent = _kohl_stone_direction(state, cand, f, hyper, visited)
     else:
-        ascent = _openes_gradient(state, cand, f, hyper)
+        ascent = _openes_gradient(state, cand, f, hyper, visited)
     lr = jnp.asarray(hyper.learning_rate, jnp.float32)
     opt_state = state.opt_state._replace(
         hyperparams={**state.opt_state.hyperparams, "learning_rate": lr})

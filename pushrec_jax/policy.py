@@ -135,6 +135,22 @@ def cell_index(spec: TableSpec, x, ws, ps_hip, ps_step):
             ps_step if spec.use_ps_step else 0)
 
 
+def cells_looked_up(spec: TableSpec, obs: Observation, ws, ps_hip, ps_step) -> jnp.ndarray:
+    """(2,) int32: the flat index (into `spec.cells`) of the cell each channel (sagittal,
+    lateral) reads at this tick, as `act` looks it up."""
+    x = channel_inputs(obs)
+    return jnp.stack([jnp.ravel_multi_index(cell_index(spec, x[c], ws, ps_hip[c], ps_step),
+                                            spec.cells, mode="clip")
+                      for c in range(N_CHAN)]).astype(jnp.int32)
+
+
+def entries_of_cells(spec: TableSpec, cell_channel) -> TableParams:
+    """Each table entry's value of `cell_channel` (n_cells, 2): an entry of cell k, channel c
+    (every controller, input and field) gets cell_channel[k, c]."""
+    b = jnp.broadcast_to(jnp.reshape(cell_channel, spec.cells + (1, N_CHAN, 1)), shape(spec))
+    return TableParams(b, b, b, b)
+
+
 def f(x, deadband, gain, punch, saturation):
     """The parameterised function, summed over its inputs (last axis)."""
     past = jnp.abs(x) - deadband

@@ -96,6 +96,7 @@ class EpisodeMetrics(NamedTuple):
     fitness_mean: jnp.ndarray   # candidates: mean fitness
     fitness_best: jnp.ndarray   # candidates: best fitness
     candidate_fall_rate: jnp.ndarray
+    cells_visited: jnp.ndarray  # share of (table cell, channel) pairs any trial read
 
 
 class Trainer:
@@ -194,8 +195,8 @@ class Trainer:
         c, v = self.cfg.es.candidates, self.validation_size
         cand = jnp.broadcast_to(state.mean, (c,) + state.mean.shape)
         pairs = (jnp.full((v,), c, jnp.int32), jnp.arange(v, dtype=jnp.int32))
-        fit, _ = self._trials(jax.device_put((cand, state.mean), self.replicated), pushes,
-                              *jax.device_put(pairs, self.replicated))
+        fit, _, _ = self._trials(jax.device_put((cand, state.mean), self.replicated), pushes,
+                                 *jax.device_put(pairs, self.replicated))
         return float(jnp.mean(fit))
 
     def table(self, state: es.ESState) -> policy.TableParams:
@@ -206,9 +207,9 @@ class Trainer:
         once: ask (one device), the trials (the mesh), tell (one device)."""
         k_ask, k_push = jax.random.split(key)
         cand = self._ask(state, hyper, k_ask)
-        fit, fell = self._trials(jax.device_put((cand, state.mean), self.replicated),
-                                 self._draw(k_push, self.cfg.es.pushes), *self._pairs)
-        return self._tell(state, cand, jax.device_put((fit, fell), self.one), hyper)
+        trials = self._trials(jax.device_put((cand, state.mean), self.replicated),
+                              self._draw(k_push, self.cfg.es.pushes), *self._pairs)
+        return self._tell(state, cand, jax.device_put(trials, self.one), hyper)
 
     # The three stages as pure functions; `_train_step_fn` chains them in one program
     # (sweep_step vmaps it over settings).
@@ -231,20 +232,26 @@ class Trainer:
         return np.asarray(idx // p, np.int32), np.asarray(idx % p, np.int32)
 
     def _trials_fn(self, cand_mean, pushes, table_index, push_index):
-        """The flat trials (fitness, fell) of the given (table, push) pairs; tables are the
-        C candidates then the mean."""
+        """The flat trials (fitness, fell, visited) of the given (table, push) pairs; tables
+        are the C candidates then the mean."""
         cand, mean = cand_mean
         tables = jax.vmap(self.unravel)(jnp.concatenate([cand, mean[None]]))
         res = trial.evaluate_pairs(self.env, tables, pushes, table_index, push_index,
                                    self.mesh, self.shards)
-        return res.fitness, res.fell.astype(jnp.float32)
+        return res.fitness, res.fell.astype(jnp.float32), res.visited
 
-    def _tell_fn(self, state, cand, fit_fell, hyper):
+    def _tell_fn(self, state, cand, trials, hyper):
         shape = (self.cfg.es.candidates + 1, self.cfg.es.pushes)   # (C + 1, P)
-        fit, fell = (jnp.mean(x.reshape(shape), axis=1) for x in fit_fell)
-        new = es.tell(self.strategy, state, cand, fit[:-1], hyper)
+        fit, fell = (jnp.mean(x.reshape(shape), axis=1) for x in trials[:2])
+        visited = jnp.any(trials[2].reshape(shape + trials[2].shape[1:]), axis=1)  # (C+1, k, 2)
+        entries = None
+        if self.cfg.es.visited_only:
+            spec = self.cfg.table
+            entries = jax.vmap(lambda v: ravel_pytree(policy.entries_of_cells(spec, v))[0])(
+                visited[:-1])
+        new = es.tell(self.strategy, state, cand, fit[:-1], hyper, entries)
         return new, EpisodeMetrics(fit[-1], fell[-1], jnp.mean(fit[:-1]), jnp.max(fit[:-1]),
-                                   jnp.mean(fell[:-1]))
+                                   jnp.mean(fell[:-1]), jnp.mean(jnp.any(visited, axis=0)))
 
     def _train_step_fn(self, state, hyper, key):
         k_ask, k_push = jax.random.split(key)
@@ -266,7 +273,7 @@ def episode_key(seed: int, episode: int):
 # --- the run on disk --------------------------------------------------------------------
 
 METRIC_FIELDS = ("episode", "fitness", "fall_rate", "fitness_mean", "fitness_best",
-                 "candidate_fall_rate", "trials_per_s", "wall_s", "validation_fitness")
+                 "candidate_fall_rate", "cells_visited", "trials_per_s", "wall_s", "validation_fitness")
 
 
 def check_out_dir(out: str | os.PathLike) -> Path:

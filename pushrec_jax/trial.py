@@ -30,6 +30,10 @@ class TrialResult(NamedTuple):
     mean_r: jnp.ndarray      # mean R over the trial (up to a fall)
     fell: jnp.ndarray        # bool
     fired: jnp.ndarray       # (3,) bool: ankle, hip, step strategies acted
+    # (n_cells, 2) bool: the (table cell, channel) pairs the policy read before any fall
+    # (flat cells of `cfg.table`); a table entry outside them cannot change this trial.
+    # An MLP policy has no cells: (1, 2), all False.
+    visited: jnp.ndarray
 
 
 class TrialTrace(NamedTuple):
@@ -54,6 +58,7 @@ class TrialTrace(NamedTuple):
     encoders: jnp.ndarray    # (T, 20)
     on_capture_step: jnp.ndarray  # (T,) the walk is executing an overridden step
     qpos: jnp.ndarray        # (T, nq) generalised positions (for drawing the robot)
+    cells: jnp.ndarray       # (T, 2) int32: flat table cell each channel read (MLP: 0)
 
 
 def run(env: PushRecoveryEnv, params, impulse_ns, push_step,
@@ -74,10 +79,12 @@ def run(env: PushRecoveryEnv, params, impulse_ns, push_step,
         c = carry
         if is_mlp:
             action = scale_action(cfg, mlp.normalised_action(params, observation(c)))
+            cells = jnp.zeros(2, jnp.int32)
         else:
-            action = policy.act(cfg.table, cfg.recovery, params, c.loop.obs, c.ws,
-                                recovery.ps_hip(c.recovery),
-                                c.recovery.ps_step.astype(jnp.int32))
+            lookup = (c.loop.obs, c.ws, recovery.ps_hip(c.recovery),
+                      c.recovery.ps_step.astype(jnp.int32))
+            action = policy.act(cfg.table, cfg.recovery, params, *lookup)
+            cells = policy.cells_looked_up(cfg.table, *lookup)
         new, reward = env.tick(c, action)
         alive = ~c.fallen
         d = new.data
@@ -89,7 +96,7 @@ def run(env: PushRecoveryEnv, params, impulse_ns, push_step,
                          new.loop.walk.support, new.loop.walk.swing_end, new.loop.walk.feet,
                          new.fallen, new.loop.reading.gyro, new.loop.reading.accel,
                          new.loop.reading.encoders,
-                         new.loop.walk.overridden & new.loop.walk.active, d.qpos)
+                         new.loop.walk.overridden & new.loop.walk.active, d.qpos, cells)
         return new, row
 
     final, trace = jax.lax.scan(body, state.pipeline_state, None, length=env.n_ticks)
@@ -99,7 +106,10 @@ def run(env: PushRecoveryEnv, params, impulse_ns, push_step,
     fired = jnp.stack([jnp.any(trace.p_aux != 0), jnp.any(trace.ps_hip > 0),
                        jnp.any(trace.ps_step)])
     fitness = -mean_r - cfg.env.fall_penalty * fell
-    return TrialResult(fitness, mean_r, fell, fired), trace
+    n_cells = 1 if is_mlp else math.prod(cfg.table.cells)
+    visited = jnp.zeros((n_cells, 2), bool).at[trace.cells, jnp.arange(2)].max(
+        alive[:, None] & (not is_mlp))
+    return TrialResult(fitness, mean_r, fell, fired, visited), trace
 
 
 class Pushes(NamedTuple):
