@@ -271,6 +271,10 @@ class ESConfig:
     # Update each table entry only from the candidates whose trials read its cell (es.py,
     # visited entries): a large table's cells that few trials reach stop drifting with noise.
     visited_only: bool = False
+    # Hold the entries of every (cell, controller, channel, input) that the start table
+    # leaves off (saturation 0): the optimiser tunes the strategies the start uses and
+    # never switches on a new one (docs/TRAINING.md, the quick preset).
+    hold_off: bool = False
 
     @property
     def pushes(self) -> int:
@@ -298,6 +302,8 @@ class ESConfig:
                 or len(set(self.learn)) != len(self.learn):
             raise ConfigError(f"es.learn must be a non-empty list of distinct controllers from "
                               f"{list(known)}, got {list(self.learn)!r}")
+        if not isinstance(self.hold_off, bool):
+            raise ConfigError(f"es.hold_off must be true or false, got {self.hold_off!r}")
         if not isinstance(self.visited_only, bool):
             raise ConfigError(f"es.visited_only must be true or false, got "
                               f"{self.visited_only!r}")
@@ -364,6 +370,9 @@ class Config:
     def validate(self) -> "Config":
         for f in dataclasses.fields(self):
             getattr(self, f.name).validate()
+        if self.es.hold_off and self.train.init == "zeros":
+            raise ConfigError("es.hold_off=true with train.init=zeros leaves nothing to learn "
+                              "(every entry of the zero table is off)")
         return self
 
 

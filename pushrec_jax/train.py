@@ -130,6 +130,8 @@ class Trainer:
         for i, c in enumerate(policy.CONTROLLERS):
             if c not in e.learn:
                 held[..., i, :, :] = True
+        if e.hold_off:     # the inputs the start leaves off stay off
+            held |= np.asarray(start.saturation) == 0
         held = ravel_pytree(policy.TableParams(*(jnp.asarray(held),) * 4))[0]
         self.lower = jnp.where(held, self.x0, self.lower)
         self.upper = jnp.where(held, self.x0, self.upper)

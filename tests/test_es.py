@@ -244,3 +244,43 @@ def test_init_rejects_bad_vectors():
         es.init(strat, X0, hyper, lower=jnp.zeros(3))
     with pytest.raises(ValueError, match="kind"):
         es.default_hyper("nope")
+
+
+@pytest.mark.parametrize("kind,pop,optimizer", [("kohl_stone", 20, "sgd"),
+                                                ("openes", 64, "adam")])
+def test_entries_no_candidate_read_stay_put(kind, pop, optimizer):
+    """A table whose trials read only some cells: the fitness depends on half the entries.
+    With `visited`, the other half keeps its start exactly, and the read half still solves
+    its quadratic; without it, noise moves the unread half as far as the read one (the drift
+    `es.visited_only` removes)."""
+    read = jnp.arange(N) < N // 2
+    target = jnp.where(read, 0.5 * jax.random.normal(jax.random.PRNGKey(1), (N,)), 0.0)
+    fitness = jax.vmap(lambda x: -jnp.sum(jnp.where(read, x - target, 0.0) ** 2))
+    strat = es.make(kind, pop, optimizer)
+    hyper = es.default_hyper(kind)
+    visited = jnp.broadcast_to(read, (pop, N))
+
+    def run(mask):
+        def body(st, key):
+            cand = es.ask(strat, st, key, hyper)
+            return es.tell(strat, st, cand, fitness(cand), hyper, mask), None
+
+        keys = jax.random.split(jax.random.PRNGKey(0), 200)
+        return jax.jit(lambda st: jax.lax.scan(body, st, keys)[0])(es.init(strat, X0, hyper))
+
+    masked, plain = run(visited), run(None)
+    x = np.asarray(masked.mean)
+    np.testing.assert_array_equal(x[~np.asarray(read)], np.asarray(X0)[~np.asarray(read)])
+    d0 = float(jnp.linalg.norm(jnp.where(read, X0 - target, 0.0)))
+    assert float(jnp.linalg.norm(jnp.where(read, masked.mean - target, 0.0))) < 0.1 * d0
+    drift = np.abs(np.asarray(plain.mean - X0))[~np.asarray(read)]
+    assert drift.mean() > 0.05, drift.mean()
+
+
+def test_visited_of_the_wrong_shape_is_refused():
+    strat = es.make("openes", 4)
+    hyper = es.default_hyper("openes")
+    state = es.init(strat, X0, hyper)
+    cand = es.ask(strat, state, jax.random.PRNGKey(0), hyper)
+    with pytest.raises(ValueError, match="visited must have the candidates' shape"):
+        es.tell(strat, state, cand, jnp.zeros(4), hyper, jnp.ones((4, N - 1)))

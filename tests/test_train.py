@@ -237,3 +237,21 @@ def test_controllers_left_out_of_es_learn_stay_put():
     x0 = np.asarray(tr.x0)
     np.testing.assert_array_equal(cand[:, held], np.broadcast_to(x0[held], cand[:, held].shape))
     assert np.any(cand[:, ~held] != x0[~held])      # the others are perturbed
+
+
+def test_hold_off_keeps_the_inputs_the_start_leaves_off():
+    """es.hold_off: every (cell, controller, channel, input) the start table leaves off
+    (saturation 0) is held in every candidate; the ones it uses are perturbed."""
+    cfg = train.preset_config("quick", TINY + ["es.hold_off=true"])
+    tr = train.Trainer(cfg)
+    off = np.asarray(policy.default_table(cfg.table).saturation) == 0
+    held = np.asarray(ravel_pytree(policy.TableParams(*(off,) * 4))[0])
+    assert held.sum() == 48          # of 72: ankle θ_IMU, θ_gyro and step θ_gyro stay free
+    cand = np.asarray(jax.jit(lambda s, k: es.ask(tr.strategy, s, k, tr.hyper))(
+        tr.init(), jax.random.PRNGKey(0)))
+    x0 = np.asarray(tr.x0)
+    np.testing.assert_array_equal(cand[:, held], np.broadcast_to(x0[held], cand[:, held].shape))
+    np.testing.assert_array_equal(np.asarray(tr.lower) == np.asarray(tr.upper), held)
+    assert np.any(cand[:, ~held] != x0[~held])
+    with pytest.raises(ConfigError, match="hold_off=true with train.init=zeros"):
+        train.preset_config("quick", ["es.hold_off=true", "train.init=zeros"])
