@@ -107,8 +107,8 @@ def run(env: PushRecoveryEnv, params, impulse_ns, push_step,
                        jnp.any(trace.ps_step)])
     fitness = -mean_r - cfg.env.fall_penalty * fell
     n_cells = 1 if is_mlp else math.prod(cfg.table.cells)
-    visited = jnp.zeros((n_cells, 2), bool).at[trace.cells, jnp.arange(2)].max(
-        alive[:, None] & (not is_mlp))
+    read = trace.cells[:, None, :] == jnp.arange(n_cells)[None, :, None]    # (T, cells, 2)
+    visited = jnp.any(read & alive[:, None, None], axis=0) & (not is_mlp)
     return TrialResult(fitness, mean_r, fell, fired, visited), trace
 
 
