@@ -11,6 +11,11 @@ from pushrec_jax import env as env_lib
 from pushrec_jax import policy, trial, walk
 
 
+# One worker takes the module (pytest-xdist --dist loadgroup): its module-scoped
+# compile runs once, not once per worker.
+pytestmark = pytest.mark.xdist_group('test_env')
+
+
 @pytest.fixture(scope="module")
 def env(robot):
     return env_lib.PushRecoveryEnv(config_lib.Config(), robot)

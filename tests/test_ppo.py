@@ -16,6 +16,10 @@ from pushrec_jax import export, mlp, policy, runtime, trial
 from pushrec_jax.env import OBS_SIZE, PushRecoveryEnv
 
 ROOT = Path(__file__).resolve().parent.parent
+# One worker takes the whole module (pytest-xdist --dist loadgroup), so its module-scoped
+# run is computed once, not once per worker.
+pytestmark = pytest.mark.xdist_group('test_ppo')
+
 TINY = dict(num_timesteps=480, num_envs=8, batch_size=8, num_minibatches=2, unroll_length=6,
             num_updates_per_batch=2, num_evals=3, num_eval_envs=8, learning_rate=1e-3,
             entropy_cost=1e-3, discounting=0.97, reward_scaling=0.01, hidden=(16, 16), seed=0)
@@ -286,7 +290,7 @@ def test_time_limit_stops_at_an_evaluation_with_its_params(ppo_env, tmp_path):
 
     cfg = config_lib.apply_overrides(ppo_env.cfg, ["train.region_magnitudes=2",
                                                    "train.region_max_ns=0.5"]).validate()
-    c = dict(TINY, num_timesteps=4800, num_evals=10)
+    c = dict(TINY)      # the shapes `trained` compiled: its programs come from the cache
     s = ppo.run(cfg, c, tmp_path, progress=False, figure=False, robot=ppo_env.robot,
                 time_limit_s=1e-3)
     rows = [json.loads(ln) for ln in (tmp_path / "metrics.jsonl").read_text().splitlines()]

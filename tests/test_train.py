@@ -13,6 +13,10 @@ from pushrec_jax import checkpoint, es, export, policy, train, trial
 from pushrec_jax import config as config_lib
 from pushrec_jax.config import ConfigError
 
+# One worker takes the whole module (pytest-xdist --dist loadgroup), so its module-scoped
+# run is computed once, not once per worker.
+pytestmark = pytest.mark.xdist_group('test_train')
+
 TINY = ["es.candidates=2", "es.trials=4", "env.trial_s=0.5", "push.time_s=0.1",
         "train.episodes=4", "train.checkpoint_every=2", "train.region_magnitudes=1",
         "train.region_max_ns=0.6", "es.impulse_min_ns=0.5", "es.impulse_max_ns=3.0"]

@@ -32,6 +32,11 @@ def _schedules():
     return stack(cmds), stack(inputs)
 
 
+# One worker takes the module (pytest-xdist --dist loadgroup): its module-scoped
+# compile runs once, not once per worker.
+pytestmark = pytest.mark.xdist_group('test_walk_sim')
+
+
 @pytest.fixture(scope="module")
 def mjx_runs(walk_batch, walk_params):
     cmds, inputs = _schedules()
