@@ -42,9 +42,17 @@ def save(path: str | os.PathLike, state, episode: int, config_json: str) -> Path
 def same_run(config_a: str, config_b: str) -> bool:
     """Whether two configs (JSON) describe one run: equal but for `train.episodes`, which
     only says where the loop stops (episode keys, the optimiser and its hyper-parameters do
-    not depend on it), so a finished run resumed with more episodes goes on."""
+    not depend on it), so a finished run resumed with more episodes goes on. Both are read
+    as this code reads a config, so a field added since a checkpoint was written counts at
+    its default (which is what the older code did)."""
+    from pushrec_jax import config as config_lib
+
     def key(text):
         d = json.loads(text)
+        try:
+            d = config_lib.to_dict(config_lib.from_dict(config_lib.Config, d))
+        except (config_lib.ConfigError, TypeError, AttributeError):
+            pass              # not a config this code can read: compared as written
         d.get("train", {}).pop("episodes", None)
         return d
     return key(config_a) == key(config_b)

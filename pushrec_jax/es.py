@@ -36,7 +36,10 @@ did, so on nothing that cell holds: leaving such (candidate, entry) pairs out re
 without biasing the estimate (up to the O(1/pop_size) coupling of the ranks). With
 `visited` (pop_size, n) in {0, 1}: openes sums w_i ε_i over the candidates that read entry
 n only; kohl_stone forms its three groups from them only, so an entry no candidate read has
-A_n = 0. The tables of `train.py` pass the cells the trials read (`es.visited_only`).
+A_n = 0. The update is lazy: an entry no candidate read neither moves nor changes its
+optimiser moments. Kohl-Stone's step A / |A| then spreads its fixed length over the entries
+read, so each takes a longer step than with every entry counted. The tables of `train.py`
+pass the cells the trials read (`es.visited_only`).
 
 NaN safety: a non-finite fitness counts as worse than every finite one in its batch; with no
 finite fitness, no usable direction, or a non-finite result, `tell` keeps the mean and the
@@ -254,6 +257,14 @@ def tell(strategy: Strategy, state: ESState, candidates, fitness, hyper: ESHyper
         hyperparams={**state.opt_state.hyperparams, "learning_rate": lr})
     z = state.mean / state.scale
     updates, new_opt = _tx(strategy, lr).update(-ascent, opt_state, z)
+    if visited is not None:
+        # Lazily: an entry no candidate read neither moves nor updates its optimiser
+        # moments (Adam would otherwise coast on its momentum from earlier episodes).
+        read = jnp.any(visited > 0, axis=0)
+        updates = jnp.where(read, updates, 0.0)
+        new_opt = jax.tree.map(
+            lambda new, old: jnp.where(read, new, old) if jnp.shape(new) == read.shape else new,
+            new_opt, opt_state)
     mean = jnp.clip(optax.apply_updates(z, updates) * state.scale, state.lower, state.upper)
     # Skip, rather than take a zero step: Adam's moments would still move the mean, and a NaN
     # in them would poison every later step.

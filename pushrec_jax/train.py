@@ -104,7 +104,6 @@ class Trainer:
 
     def __init__(self, cfg: Config, robot=None, devices=None):
         self.cfg = cfg.validate()
-        self.env = PushRecoveryEnv(cfg, robot)
         # Each episode's candidates x pushes are split over these (all, by default; one
         # device runs the same program): trial.evaluate_sharded.
         self.mesh = trial.trial_mesh(devices)
@@ -135,6 +134,10 @@ class Trainer:
         held = ravel_pytree(policy.TableParams(*(jnp.asarray(held),) * 4))[0]
         self.lower = jnp.where(held, self.x0, self.lower)
         self.upper = jnp.where(held, self.x0, self.upper)
+        if not np.any(np.asarray(self.lower) < np.asarray(self.upper)):
+            raise ConfigError(f"es.learn={list(e.learn)} with es.hold_off={e.hold_off} "
+                              f"leaves no table entry to learn")
+        self.env = PushRecoveryEnv(cfg, robot)     # after the checks: it compiles a tick
         # One episode is three programs. The trials run on the whole mesh; the optimiser's
         # maths (ask, tell) run on one device in programs that do not depend on the mesh,
         # so they compile to the same code, and round alike, on any device count (inside
@@ -275,7 +278,8 @@ def episode_key(seed: int, episode: int):
 # --- the run on disk --------------------------------------------------------------------
 
 METRIC_FIELDS = ("episode", "fitness", "fall_rate", "fitness_mean", "fitness_best",
-                 "candidate_fall_rate", "cells_visited", "trials_per_s", "wall_s", "validation_fitness")
+                 "candidate_fall_rate", "trials_per_s", "wall_s", "validation_fitness",
+                 "cells_visited")
 
 
 def check_out_dir(out: str | os.PathLike) -> Path:

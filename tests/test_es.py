@@ -284,3 +284,25 @@ def test_visited_of_the_wrong_shape_is_refused():
     cand = es.ask(strat, state, jax.random.PRNGKey(0), hyper)
     with pytest.raises(ValueError, match="visited must have the candidates' shape"):
         es.tell(strat, state, cand, jnp.zeros(4), hyper, jnp.ones((4, N - 1)))
+
+
+def test_an_entry_read_no_longer_stops_at_once_under_adam():
+    """The lazy update: once no candidate reads an entry, Adam's momentum does not carry it
+    on (an eager Adam step would keep moving it for many generations)."""
+    strat = es.make("openes", 64, "adam")
+    hyper = es.default_hyper("openes")
+    target = 0.5 * jax.random.normal(jax.random.PRNGKey(1), (N,))
+    fitness = _quadratic(target)
+    read_all = jnp.ones((64, N))
+    read_none_of_0 = read_all.at[:, 0].set(0.0)
+    state = es.init(strat, X0, hyper)
+    for g in range(10):
+        cand = es.ask(strat, state, jax.random.PRNGKey(g), hyper)
+        state = es.tell(strat, state, cand, fitness(cand), hyper, read_all)
+    assert float(state.mean[0]) != float(X0[0])          # it was read, and moved
+    x0 = float(state.mean[0])
+    for g in range(10, 20):
+        cand = es.ask(strat, state, jax.random.PRNGKey(g), hyper)
+        state = es.tell(strat, state, cand, fitness(cand), hyper, read_none_of_0)
+    assert float(state.mean[0]) == x0                    # not read since: not moved
+    assert np.any(np.asarray(state.mean[1:]) != 0)

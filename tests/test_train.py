@@ -259,3 +259,17 @@ def test_hold_off_keeps_the_inputs_the_start_leaves_off():
     assert np.any(cand[:, ~held] != x0[~held])
     with pytest.raises(ConfigError, match="hold_off=true with train.init=zeros"):
         train.preset_config("quick", ["es.hold_off=true", "train.init=zeros"])
+    with pytest.raises(ConfigError, match="leaves no table entry to learn"):
+        train.Trainer(train.preset_config("quick", TINY + ["es.hold_off=true",
+                                                           'es.learn=["hip"]']))
+
+
+def test_a_checkpoint_from_before_a_new_config_field_still_resumes():
+    """`checkpoint.same_run` reads both configs as this code does: a field added since (here
+    es.visited_only, es.hold_off) counts at its default, which is what the older code did."""
+    cfg = train.preset_config("quick", TINY)
+    old = json.loads(config_lib.to_json(cfg))
+    del old["es"]["visited_only"], old["es"]["hold_off"]
+    assert checkpoint.same_run(json.dumps(old), config_lib.to_json(cfg))
+    changed = train.preset_config("quick", TINY + ["es.visited_only=true"])
+    assert not checkpoint.same_run(json.dumps(old), config_lib.to_json(changed))
