@@ -290,7 +290,7 @@ def test_time_limit_stops_at_an_evaluation_with_its_params(ppo_env, tmp_path):
 
     cfg = config_lib.apply_overrides(ppo_env.cfg, ["train.region_magnitudes=2",
                                                    "train.region_max_ns=0.5"]).validate()
-    c = dict(TINY)      # the shapes `trained` compiled: its programs come from the cache
+    c = dict(TINY, num_timesteps=4800, num_evals=10)
     s = ppo.run(cfg, c, tmp_path, progress=False, figure=False, robot=ppo_env.robot,
                 time_limit_s=1e-3)
     rows = [json.loads(ln) for ln in (tmp_path / "metrics.jsonl").read_text().splitlines()]
