@@ -34,8 +34,9 @@ fi
     echo "$(( $(date +%s) - S )) s: $(nvidia-smi --query-gpu=utilization.gpu,memory.used \
         --format=csv,noheader) | $(for f in runs/*/metrics.csv; do
         echo -n "$(basename "$(dirname "$f")") $(tail -n 1 "$f" | cut -d, -f1) "; done)"
-  done ) > "$OUT/progress.log" 2>&1 &
+  done ) > "$OUT/progress.log" 2>&1 & PROGRESS=$!
 wait $P1 $P2 $P3
+pkill -P $PROGRESS 2>/dev/null; kill $PROGRESS 2>/dev/null
 echo "all done at $(( $(date +%s) - S )) s"
 tar czf "$OUT/runs.tgz" runs
 tail -n 4 "$OUT"/*.log
