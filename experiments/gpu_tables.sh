@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Re-create the learned `gpu` tables on one GPU in one device call (docs/RESULTS.md):
 # the visited_only A/B pushed standing (100 episodes each) and the walking-forward run
-# (300 episodes, resumable), the three side by side on the one card, for about $T seconds.
+# (300 episodes, resumable), the three side by side on the one card, for about $T seconds
+# (from 500 s; under 500 s the standing pair, under 330 s the visited_only run alone).
 #
 #   T=570 bash experiments/gpu_tables.sh      # on the device machine, carry [".whl"]
 #
@@ -22,7 +23,10 @@ T=${T:-570}
 L=$(( T - ($(date +%s) - S) ))
 train() { timeout "$L" python3 experiments/train_es.py --preset gpu --no-progress --json "$@"; }
 resume() { [ -f "$1/checkpoint.npz" ] && echo --resume; }
-train --out runs/gpu_stand_base $(resume runs/gpu_stand_base) > "$OUT/base.log" 2>&1 & P1=$!
+P1=
+if [ "$T" -ge 330 ]; then   # under 330 s, the visited_only arm alone (about 230 s on an H100)
+    train --out runs/gpu_stand_base $(resume runs/gpu_stand_base) > "$OUT/base.log" 2>&1 & P1=$!
+fi
 train --set es.visited_only=true --out runs/gpu_stand_vis $(resume runs/gpu_stand_vis) \
     > "$OUT/vis.log" 2>&1 & P2=$!
 P3=

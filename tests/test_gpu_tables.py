@@ -52,3 +52,9 @@ def test_a_short_call_keeps_the_card_for_standing_and_a_checkpoint_is_resumed(tm
     assert not (out / "fwd.log").exists() and not (tmp_path / "runs" / "gpu_forward").exists()
     assert "--resume" in _args(tmp_path, "gpu_stand_vis")
     assert "--resume" not in _args(tmp_path, "gpu_stand_base")
+
+
+def test_a_call_under_330_s_runs_the_visited_only_arm_alone(tmp_path):
+    out = _run(tmp_path, 300)
+    assert sorted(p.name for p in (tmp_path / "runs").iterdir()) == ["gpu_stand_vis"]
+    assert not (out / "base.log").exists()
