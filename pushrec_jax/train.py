@@ -37,13 +37,17 @@ from pushrec_jax.config import Config, ConfigError
 from pushrec_jax.env import PushRecoveryEnv
 
 PRESETS: dict[str, list[str]] = {
-    # A real improvement on a 2-core CPU in a few minutes: the paper's small table and
+    # A real improvement on a 2-core CPU in under 10 minutes: the paper's small table and
     # optimiser, a few pushes per candidate so the comparison is not one push's luck.
-    # Pushes in 1.0-2.0 N s: below, every table survives; above, every table falls.
+    # Pushed while walking forward at 0.12 m/s, where the hand-tuned start is weakest, and
+    # learning the ankle (p_aux: continuous, no threshold to cross) from it: standing, no
+    # variant beat the start at this budget (docs/TRAINING.md, sessions 4-12). Pushes in
+    # 1.0-2.0 N s; the region to 2.0 N s at 0.25 N s (no table survives more walking).
     "quick": ["es.algorithm=kohl_stone", "es.candidates=16", "es.trials=64",
               "es.sigma=0.3", "es.learning_rate=0.5", "es.impulse_min_ns=1.0",
-              "es.impulse_max_ns=2.0", "train.episodes=40", "train.checkpoint_every=5",
-              "train.region_magnitudes=12"],
+              "es.impulse_max_ns=2.0", "env.walk=forward", 'es.learn=["ankle"]',
+              "train.episodes=30", "train.checkpoint_every=5", "train.region_max_ns=2.0",
+              "train.region_magnitudes=8"],
     # The paper's budget: 20 trials per episode, 100 episodes, its optimiser.
     "paper": ["es.algorithm=kohl_stone", "es.candidates=20", "es.trials=20",
               "es.sigma=0.3", "es.learning_rate=0.5", "train.episodes=100"],

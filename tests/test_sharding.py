@@ -17,7 +17,8 @@ SCRIPT = textwrap.dedent("""
     # 6 candidates + the mean x 2 pushes = 14 trials: not a multiple of 4 (padding runs).
     # train.shards=8 on both: the same chunks of trials, looped over on every device
     # (8 on one, 2 on each of four), whatever the device count.
-    cfg = train.preset_config("quick", ["es.candidates=6", "es.trials=12", "env.trial_s=0.6",
+    cfg = train.preset_config("quick", ["env.walk=stop", 'es.learn=["ankle","hip","step"]',
+                                        "es.candidates=6", "es.trials=12", "env.trial_s=0.6",
                                         "push.time_s=0.2", "train.shards=8"])
     out = {}
     for n in (1, 4):

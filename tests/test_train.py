@@ -17,7 +17,9 @@ from pushrec_jax.config import ConfigError
 # run is computed once, not once per worker.
 pytestmark = pytest.mark.xdist_group('test_train')
 
-TINY = ["es.candidates=2", "es.trials=4", "env.trial_s=0.5", "push.time_s=0.1",
+# Standing, every controller learned (the `quick` preset itself walks and learns the ankle).
+TINY = ["env.walk=stop", 'es.learn=["ankle","hip","step"]',
+        "es.candidates=2", "es.trials=4", "env.trial_s=0.5", "push.time_s=0.1",
         "train.episodes=4", "train.checkpoint_every=2", "train.region_magnitudes=1",
         "train.region_max_ns=0.6", "es.impulse_min_ns=0.5", "es.impulse_max_ns=3.0"]
 

@@ -14,7 +14,8 @@ from pushrec_jax import policy, train
 pytestmark = pytest.mark.xdist_group('test_visited')
 
 TABLE = [s for s in train.PRESETS["gpu"] if s.startswith("table.")]
-TINY = ["es.candidates=2", "es.trials=4", "env.trial_s=0.5", "push.time_s=0.1",
+TINY = ["env.walk=stop", 'es.learn=["ankle","hip","step"]',
+        "es.candidates=2", "es.trials=4", "env.trial_s=0.5", "push.time_s=0.1",
         "es.impulse_min_ns=0.5", "es.impulse_max_ns=3.0", "es.visited_only=true"]
 
 
