@@ -1,46 +1,78 @@
 #!/usr/bin/env bash
-# Re-create the learned `gpu` tables on one GPU in one device call (docs/RESULTS.md):
-# the visited_only A/B pushed standing (100 episodes each) and the walking-forward run
-# (300 episodes, resumable), the three side by side on the one card, for about $T seconds
-# (from 500 s; under 500 s the standing pair, under 330 s the visited_only run alone).
+# Take the `gpu` tables on in one device call (docs/RESULTS.md), one run after the other:
+# first the walking-forward run to 300 episodes (the 1.5x walking target), then the
+# standing run to 100, each for as long as the call's $T seconds allow.
 #
 #   T=570 bash experiments/gpu_tables.sh      # on the device machine, carry [".whl"]
 #
-# A run still going at T is stopped; its checkpoint and snapshots stay (every 10
-# episodes, walking every 5), and the next call goes on with --resume (carry its
-# folder). Writes the logs, a progress line every 30 s and runs.tgz (the run folders)
-# under $OUT.
+# Each run goes on from where the repo's experiments/gpu_runs/<name>/ left it (the
+# checkpoint, config and metrics of the last device call that got a machine), or from
+# runs/<name>/ when that folder is carried and has a checkpoint. A run still going when
+# its time is up is stopped (its checkpoint stays, every 5 episodes) and then finished at
+# the episode it reached (`--resume --episodes N`: the export, the region, summary.json),
+# for which FINISH seconds are kept back. Writes a log per run, a progress line every
+# 30 s and runs.tgz under $OUT; runs.tgz holds runs/<name>/ and the updated
+# experiments/gpu_runs/<name>/: unpack it in the repo root and commit the latter.
+#
+# One run at a time: side by side (session 12, one H100, three runs at 4,096 trials an
+# episode) each ran about 800 trials/s, 2,400 in all, where one run alone runs about
+# 2,660; so sharing the card gained nothing and left every run unfinished.
 set -u
 S=$(date +%s)
 : "${OUT:?OUT must name a folder for the logs}"
 python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --target /tmp/site .whl/*.whl \
     && export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1 || exit 2
-# Three processes on one card: each allocates what it needs, none preallocates 75 %.
-export JAX_COMPILATION_CACHE_DIR=$PWD/.cache/jax XLA_PYTHON_CLIENT_PREALLOCATE=false
+export JAX_COMPILATION_CACHE_DIR=$PWD/.cache/jax
 nvidia-smi -L; python3 -c "import jax; print(jax.__version__, jax.devices())"
-mkdir -p runs
 T=${T:-570}
-L=$(( T - ($(date +%s) - S) ))
-train() { timeout "$L" python3 experiments/train_es.py --preset gpu --no-progress --json "$@"; }
-resume() { [ -f "$1/checkpoint.npz" ] && echo --resume; }
-P1=
-if [ "$T" -ge 330 ]; then   # under 330 s, the visited_only arm alone (about 230 s on an H100)
-    train --out runs/gpu_stand_base $(resume runs/gpu_stand_base) > "$OUT/base.log" 2>&1 & P1=$!
-fi
-train --set es.visited_only=true --out runs/gpu_stand_vis $(resume runs/gpu_stand_vis) \
-    > "$OUT/vis.log" 2>&1 & P2=$!
-P3=
-if [ "$T" -ge 500 ]; then   # a shorter call keeps the card for the standing A/B
-    train --set env.walk=forward --set train.checkpoint_every=5 --episodes 300 \
-        --out runs/gpu_forward $(resume runs/gpu_forward) > "$OUT/fwd.log" 2>&1 & P3=$!
-fi
+FINISH=${FINISH:-120}   # compile, validation and the final region of a run cut short
+left() { echo $(( T - ($(date +%s) - S) )); }
+mkdir -p runs experiments/gpu_runs
+
+# The episode a run folder's checkpoint reached when its summary.json is older (a finish
+# is due), else nothing.
+finish_due() {
+    python3 -c 'import json, sys, numpy as np; from pathlib import Path
+d = Path(sys.argv[1]); e = int(np.load(d / "checkpoint.npz")["episode"]); s = d / "summary.json"
+print(e if not s.is_file() or json.loads(s.read_text())["episodes"] != e else "")' "$1"
+}
+
+take_on() {   # NAME EPISODES [train_es.py flags]
+    local name=$1 episodes=$2; shift 2
+    local dir=runs/$name kept=experiments/gpu_runs/$name log=$OUT/$name.log
+    if [ ! -f "$dir/checkpoint.npz" ] && [ -f "$kept/checkpoint.npz" ]; then
+        mkdir -p "$dir" && cp "$kept"/* "$dir"/
+    fi
+    local budget=$(( $(left) - FINISH ))
+    if [ "$budget" -le 60 ]; then echo "$name: $(left) s left, not started"; return; fi
+    local resume=; [ -f "$dir/checkpoint.npz" ] && resume=--resume
+    timeout "$budget" python3 experiments/train_es.py --preset gpu --no-progress --json "$@" \
+        --out "$dir" $resume --episodes "$episodes" > "$log" 2>&1
+    echo "$name: rc $? at $(( $(date +%s) - S )) s"
+    if [ -f "$dir/checkpoint.npz" ]; then
+        local reached; reached=$(finish_due "$dir")
+        if [ -n "$reached" ] && [ "$(left)" -gt 30 ]; then   # (timeout 0 would never stop)
+            timeout "$(left)" python3 experiments/train_es.py --preset gpu --no-progress --json \
+                "$@" --out "$dir" --resume --episodes "$reached" >> "$log" 2>&1
+            echo "$name: finished at episode $reached, rc $? at $(( $(date +%s) - S )) s"
+        fi
+        mkdir -p "$kept"
+        for f in checkpoint.npz config.json metrics.csv metrics.jsonl summary.json; do
+            [ -f "$dir/$f" ] && cp "$dir/$f" "$kept/"
+        done
+    fi
+}
+
 ( while sleep 30; do
     echo "$(( $(date +%s) - S )) s: $(nvidia-smi --query-gpu=utilization.gpu,memory.used \
-        --format=csv,noheader) | $(for f in runs/*/metrics.csv; do
+        --format=csv,noheader) | $(for f in runs/*/metrics.csv; do [ -f "$f" ] && \
         echo -n "$(basename "$(dirname "$f")") $(tail -n 1 "$f" | cut -d, -f1) "; done)"
   done ) > "$OUT/progress.log" 2>&1 & PROGRESS=$!
-wait $P1 $P2 $P3
+
+take_on gpu_forward 300 --set env.walk=forward --set train.checkpoint_every=5
+take_on gpu_stand_base 100
+
 pkill -P $PROGRESS 2>/dev/null; kill $PROGRESS 2>/dev/null
 echo "all done at $(( $(date +%s) - S )) s"
-tar czf "$OUT/runs.tgz" runs
+tar czf "$OUT/runs.tgz" runs experiments/gpu_runs
 tail -n 4 "$OUT"/*.log

@@ -1,17 +1,28 @@
-"""experiments/gpu_tables.sh, the one device call that re-creates the `gpu` tables: which
-runs it starts, with which flags, and that it resumes a run folder that has a checkpoint.
+"""experiments/gpu_tables.sh, the one device call that takes the `gpu` tables on: which
+runs it starts, in which order and with which flags, that it goes on from the repo's kept
+run states, finishes a run its time cut short, and keeps the states for the next call.
 Run here with stand-ins for python3 and nvidia-smi that record their arguments."""
 
 import os
 import subprocess
+import tarfile
 from pathlib import Path
 
 SCRIPT = Path(__file__).resolve().parent.parent / "experiments" / "gpu_tables.sh"
 
+# train_es.py: records its arguments, writes a checkpoint, then a summary unless the run
+# folder holds `cut` (a run stopped by its timeout: the checkpoint reached episode 75).
+# `python3 -c CODE DIR` is finish_due: the episode a finish is due at, from DIR/need.
 FAKE_PYTHON = """#!/bin/bash
-case "$1" in -m|-c) exit 0;; esac
+case "$1" in
+  -m) exit 0;;
+  -c) [ -n "${3:-}" ] && cat "$3/need" 2>/dev/null; exit 0;;
+esac
 out=$(echo "$@" | sed -n 's/.*--out \\([^ ]*\\).*/\\1/p')
-mkdir -p "$out"; echo "$@" > "$out/args"
+mkdir -p "$out"; echo "$@" >> "$out/args"; echo "$out" >> "$CALLS"
+touch "$out/checkpoint.npz"
+if [ -f "$out/cut" ]; then rm "$out/cut"; echo 75 > "$out/need"
+else echo '{}' > "$out/summary.json"; rm -f "$out/need"; fi
 """
 
 
@@ -23,38 +34,59 @@ def _run(tmp_path, t):
         (bin_ / name).chmod(0o755)
     out = tmp_path / f"out_{t}"
     out.mkdir()
-    env = dict(os.environ, PATH=f"{bin_}:{os.environ['PATH']}", OUT=str(out), T=str(t))
+    env = dict(os.environ, PATH=f"{bin_}:{os.environ['PATH']}", OUT=str(out), T=str(t),
+               CALLS=str(tmp_path / "calls"))
     res = subprocess.run(["bash", str(SCRIPT)], cwd=tmp_path, env=env, capture_output=True,
                          text=True, timeout=60)
     assert res.returncode == 0, res.stderr
-    return out
+    return out, res.stdout
 
 
-def _args(tmp_path, run):
-    return (tmp_path / "runs" / run / "args").read_text().split()
+def _calls(tmp_path, run):
+    """Each train_es.py call of a run folder, as its argument list."""
+    return [line.split() for line in
+            (tmp_path / "runs" / run / "args").read_text().splitlines()]
 
 
-def test_a_full_call_starts_the_standing_ab_and_the_walking_run(tmp_path):
-    out = _run(tmp_path, 570)
-    assert sorted(p.name for p in out.iterdir()) == ["base.log", "fwd.log", "progress.log",
-                                                     "runs.tgz", "vis.log"]
-    base, vis, fwd = (_args(tmp_path, r) for r in ("gpu_stand_base", "gpu_stand_vis",
-                                                   "gpu_forward"))
-    assert base[:3] == ["experiments/train_es.py", "--preset", "gpu"] and "--set" not in base
-    assert "es.visited_only=true" in vis and "--resume" not in vis
+def test_a_full_call_takes_the_walking_run_on_then_the_standing_one(tmp_path):
+    out, _ = _run(tmp_path, 570)
+    assert sorted(p.name for p in out.iterdir()) == ["gpu_forward.log", "gpu_stand_base.log",
+                                                     "progress.log", "runs.tgz"]
+    assert (tmp_path / "calls").read_text().split() == ["runs/gpu_forward",
+                                                        "runs/gpu_stand_base"]
+    [fwd], [base] = _calls(tmp_path, "gpu_forward"), _calls(tmp_path, "gpu_stand_base")
+    assert fwd[:3] == ["experiments/train_es.py", "--preset", "gpu"]
     assert "env.walk=forward" in fwd and fwd[fwd.index("--episodes") + 1] == "300"
+    assert "--set" not in base and base[base.index("--episodes") + 1] == "100"
+    assert "--resume" not in fwd + base
+    # The states for the next call, in the repo's layout and in the tarball.
+    for run in ("gpu_forward", "gpu_stand_base"):
+        kept = tmp_path / "experiments" / "gpu_runs" / run
+        assert (kept / "checkpoint.npz").is_file() and (kept / "summary.json").is_file()
+    with tarfile.open(out / "runs.tgz") as tar:
+        names = tar.getnames()
+    assert "experiments/gpu_runs/gpu_forward/checkpoint.npz" in names
+    assert "runs/gpu_stand_base/summary.json" in names
 
 
-def test_a_short_call_keeps_the_card_for_standing_and_a_checkpoint_is_resumed(tmp_path):
-    (tmp_path / "runs" / "gpu_stand_vis").mkdir(parents=True)
-    (tmp_path / "runs" / "gpu_stand_vis" / "checkpoint.npz").write_bytes(b"")
-    out = _run(tmp_path, 400)
-    assert not (out / "fwd.log").exists() and not (tmp_path / "runs" / "gpu_forward").exists()
-    assert "--resume" in _args(tmp_path, "gpu_stand_vis")
-    assert "--resume" not in _args(tmp_path, "gpu_stand_base")
+def test_a_kept_state_is_resumed_and_a_run_cut_short_is_finished_where_it_stopped(tmp_path):
+    kept = tmp_path / "experiments" / "gpu_runs" / "gpu_forward"
+    kept.mkdir(parents=True)
+    for name in ("checkpoint.npz", "config.json", "cut"):
+        (kept / name).write_bytes(b"")
+    _, stdout = _run(tmp_path, 570)
+    first, finish = _calls(tmp_path, "gpu_forward")
+    assert "--resume" in first and first[first.index("--episodes") + 1] == "300"
+    assert "--resume" in finish and finish[finish.index("--episodes") + 1] == "75"
+    assert "env.walk=forward" in finish          # the same run's flags
+    assert "gpu_forward: finished at episode 75" in stdout
+    assert (kept / "summary.json").is_file()     # the finished state is kept
+    [base] = _calls(tmp_path, "gpu_stand_base")  # no kept state: a fresh run
+    assert "--resume" not in base
 
 
-def test_a_call_under_330_s_runs_the_visited_only_arm_alone(tmp_path):
-    out = _run(tmp_path, 300)
-    assert sorted(p.name for p in (tmp_path / "runs").iterdir()) == ["gpu_stand_vis"]
-    assert not (out / "base.log").exists()
+def test_a_call_too_short_for_a_run_starts_none(tmp_path):
+    out, stdout = _run(tmp_path, 150)
+    assert "gpu_forward: " in stdout and "not started" in stdout
+    assert not (tmp_path / "calls").exists()
+    assert (out / "runs.tgz").is_file()
