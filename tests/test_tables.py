@@ -1,0 +1,62 @@
+"""The learned tables committed for the robot (`assets/tables/`): each one is listed in the
+manifest, loads for this robot's MJCF (a changed model is caught here), is a learned table
+(not the hand-tuned start) trained on the pushes the manifest says, and steps the NumPy
+runtime in every walk state within the recovery limits."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pushrec_jax import export, policy, runtime
+
+TABLES = Path(__file__).resolve().parent.parent / "assets" / "tables"
+MANIFEST = json.loads((TABLES / "tables.json").read_text())
+ENTRIES = sorted(MANIFEST["tables"].items())
+
+
+def test_the_manifest_lists_every_committed_table_and_names_the_robots():
+    on_disk = sorted(p.name for p in TABLES.glob("*.npz"))
+    listed = sorted(e["file"] for _, e in ENTRIES)
+    assert on_disk == listed, "assets/tables/*.npz and tables.json disagree"
+    robot = MANIFEST["robot"]["table"]
+    assert robot == "default" or robot in MANIFEST["tables"], f"robot table {robot!r} unknown"
+    for name, entry in ENTRIES:
+        assert entry["pushed"] in ("stop", "inplace", "forward"), name
+        for walk, area in entry["region_ns2"].items():
+            assert walk in ("stop", "forward") and area > 0, name
+
+
+@pytest.mark.parametrize("name,entry", ENTRIES, ids=[n for n, _ in ENTRIES])
+def test_a_committed_table_loads_for_this_robot_and_steps_the_runtime(robot, name, entry):
+    ex = export.load(TABLES / entry["file"], robot)   # the MJCF hash too
+    assert ex.policy_kind == "table"
+    assert ex.config["env"]["walk"] == entry["pushed"], "trained on other pushes than listed"
+    # A learned table, not the start handed back.
+    start = policy.default_table(export.table_spec(ex))
+    moved = [float(np.max(np.abs(np.asarray(a) - np.asarray(b))))
+             for a, b in zip(export.table_params(ex), start)]
+    assert max(moved) > 1e-3, f"{name}: the hand-tuned start, not a learned table"
+
+    ctl = runtime.Controller(ex)
+    limits = np.asarray(ex.recovery_limits) + 1e-6
+    q = np.zeros(20)
+    fired = False
+    for ws in range(4):
+        ctl.reset()
+        for k in range(60):
+            # A push from behind: the pitch rate jumps and decays while the body tips.
+            rate = 2.5 * np.exp(-(k - 5) / 8.0) if k >= 5 else 0.0
+            pitch = 0.02 * min(k - 5, 20) if k >= 5 else 0.0
+            accel = 9.81 * np.array([-np.sin(pitch), 0.0, np.cos(pitch)])
+            out = ctl.step(np.array([0.0, rate, 0.0]), accel, q,
+                           runtime.WalkPhase(ws, k // 14 % 2, False))
+            for v in (out.p_aux, out.theta_target, out.x_capture, out.step_target,
+                      out.hip_offset):
+                assert np.all(np.isfinite(v)), f"{name}: non-finite output in WS {ws}"
+            assert np.all(np.abs(out.p_aux) <= limits[0])
+            assert np.all(np.abs(out.theta_target) <= limits[1])
+            assert np.all(np.abs(out.x_capture) <= limits[2])
+            fired |= bool(out.ps_step) or bool(np.any(out.ps_hip)) or bool(np.any(out.p_aux))
+    assert fired, f"{name}: no strategy acted on a 2.5 rad/s push"
