@@ -1,6 +1,6 @@
 """Train the push-recovery table with the paper's policy gradient (or OpenES) on MJX.
 
-    python experiments/train_es.py                          # preset quick: a 2-core CPU
+    python experiments/train_es.py                          # preset quick: a 2-core CPU, walking pushes
     python experiments/train_es.py --preset paper           # 20 trials x 100 episodes
     python experiments/train_es.py --preset gpu --out runs/gpu
     python experiments/train_es.py --set es.sigma=0.2 --set env.walk=forward --episodes 50
