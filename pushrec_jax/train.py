@@ -13,8 +13,8 @@ what the progress bar and `fitness_*` report. Per-episode keys come from
 uninterrupted one would.
 
 Presets (`PRESETS`) are lists of `--set` overrides on the default `Config`:
-`quick` (a 2-core CPU in minutes; pushed walking forward, the ankle learned), `paper` (20 trials x 100 episodes), `gpu` (thousands of
-trials per episode on one accelerator).
+`quick` (a 2-core CPU in minutes; pushed walking forward, the ankle learned), `paper`
+(20 trials x 100 episodes), `gpu` (thousands of trials per episode on one accelerator).
 """
 
 from __future__ import annotations
