@@ -32,8 +32,9 @@ mkdir -p runs experiments/gpu_runs
 # The episode a run folder's checkpoint reached when its summary.json is older (a finish
 # is due), else nothing.
 finish_due() {
-    python3 -c 'import json, sys, numpy as np; from pathlib import Path
-d = Path(sys.argv[1]); e = int(np.load(d / "checkpoint.npz")["episode"]); s = d / "summary.json"
+    python3 -c 'import json, sys; from pathlib import Path; from pushrec_jax import checkpoint
+d = Path(sys.argv[1]); s = d / "summary.json"
+e = checkpoint.check_config(d / "checkpoint.npz", (d / "config.json").read_text())
 print(e if not s.is_file() or json.loads(s.read_text())["episodes"] != e else "")' "$1"
 }
 
