@@ -204,9 +204,50 @@ class Trainer:
         c, v = self.cfg.es.candidates, self.validation_size
         cand = jnp.broadcast_to(state.mean, (c,) + state.mean.shape)
         pairs = (jnp.full((v,), c, jnp.int32), jnp.arange(v, dtype=jnp.int32))
-        fit, _, _ = self._trials(jax.device_put((cand, state.mean), self.replicated), pushes,
-                                 *jax.device_put(pairs, self.replicated))
-        return float(jnp.mean(fit))
+        res = self._trials(jax.device_put((cand, state.mean), self.replicated), pushes,
+                           *jax.device_put(pairs, self.replicated))
+        return float(jnp.mean(res.fitness))
+
+    def evaluate(self, tables: policy.TableParams, pushes: trial.Pushes) -> trial.TrialResult:
+        """Every table of `tables` (leading axis N) against every push of `pushes` (M): a
+        TrialResult of (N, M) arrays, as `trial.evaluate` gives, but through the episode's
+        own compiled trial program, so it compiles nothing (`trial.stability_region`'s
+        `evaluate_fn`: the final region of `finish`, the notebooks' sweeps).
+
+        The N x M pairs run in blocks of `validation_size` trials, each block's tables in
+        the program's C + 1 table slots; the last block repeats its last pair. A trial's
+        result does not depend on the others of its block, but XLA may round its last bits
+        differently from `trial.evaluate`'s program (`trial.evaluate_sharded`).
+        """
+        flat = np.asarray(jax.vmap(lambda t: ravel_pytree(t)[0])(tables))
+        if flat.ndim != 2 or flat.shape[1] != self.x0.size:
+            raise ConfigError(f"Trainer.evaluate: tables of {flat.shape[1:]} numbers, this "
+                              f"trainer's table has {self.x0.size}")
+        n, m = flat.shape[0], int(pushes.impulse_ns.shape[0])
+        slots, v = self.cfg.es.candidates + 1, self.validation_size
+        ti, pi = np.repeat(np.arange(n), m), np.tile(np.arange(m), n)
+        parts, b = [], 0
+        while b < n * m:
+            # The next block: up to v pairs (table-major) whose tables fit the slots.
+            e = min(b + v, n * m)
+            while np.unique(ti[b:e]).size > slots:
+                e -= 1
+            used, slot = np.unique(ti[b:e], return_inverse=True)
+            rows = flat[np.resize(used, slots)]          # unused slots repeat a table
+            k = np.resize(np.arange(b, e), v)            # padded: the last pair repeated
+            k[e - b:] = e - 1
+            idx = np.resize(slot, v)
+            idx[e - b:] = slot[-1]
+            block = jax.tree.map(lambda x: jnp.asarray(x)[pi[k]], pushes)
+            res = self._trials(jax.device_put((rows[:-1], rows[-1]), self.replicated),
+                               jax.device_put(block, self.replicated),
+                               *jax.device_put((jnp.asarray(idx, jnp.int32),
+                                                jnp.arange(v, dtype=jnp.int32)),
+                                               self.replicated))
+            parts.append(jax.tree.map(lambda x, c=e - b: np.asarray(x)[:c], res))
+            b = e
+        return jax.tree.map(lambda *x: np.concatenate(x).reshape((n, m) + x[0].shape[1:]),
+                            *parts)
 
     def table(self, state: es.ESState) -> policy.TableParams:
         return policy.project(self.unravel(state.mean))
@@ -241,18 +282,19 @@ class Trainer:
         return np.asarray(idx // p, np.int32), np.asarray(idx % p, np.int32)
 
     def _trials_fn(self, cand_mean, pushes, table_index, push_index):
-        """The flat trials (fitness, fell, visited) of the given (table, push) pairs; tables
-        are the C candidates then the mean."""
+        """The flat trials (a TrialResult of (N,) arrays) of the given (table, push) pairs;
+        tables are the C candidates then the mean."""
         cand, mean = cand_mean
         tables = jax.vmap(self.unravel)(jnp.concatenate([cand, mean[None]]))
-        res = trial.evaluate_pairs(self.env, tables, pushes, table_index, push_index,
-                                   self.mesh, self.shards)
-        return res.fitness, res.fell.astype(jnp.float32), res.visited
+        return trial.evaluate_pairs(self.env, tables, pushes, table_index, push_index,
+                                    self.mesh, self.shards)
 
     def _tell_fn(self, state, cand, trials, hyper):
         shape = (self.cfg.es.candidates + 1, self.cfg.es.pushes)   # (C + 1, P)
-        fit, fell = (jnp.mean(x.reshape(shape), axis=1) for x in trials[:2])
-        visited = jnp.any(trials[2].reshape(shape + trials[2].shape[1:]), axis=1)  # (C+1, k, 2)
+        fit, fell = (jnp.mean(x.reshape(shape), axis=1)
+                     for x in (trials.fitness, trials.fell.astype(jnp.float32)))
+        visited = jnp.any(trials.visited.reshape(shape + trials.visited.shape[1:]),
+                          axis=1)                                         # (C+1, k, 2)
         entries = None
         if self.cfg.es.visited_only:
             spec = self.cfg.table
@@ -519,12 +561,11 @@ def finish(run: RunResult, out: str | os.PathLike, seed: int, figure: bool = Tru
     tables = {"none": policy.zeros(cfg.table), "default": policy.default_table(cfg.table),
               "learned": learned}
     grid = region_grid(cfg, trainer.env)
-    batch = jax.device_put(jax.tree.map(lambda *x: jnp.stack(x), *tables.values()),
-                           trainer.replicated)
+    batch = jax.tree.map(lambda *x: jnp.stack(x), *tables.values())
     t0 = time.perf_counter()
-    sharded = jax.jit(lambda p, q: trial.evaluate_sharded(trainer.env, p, q, trainer.mesh,
-                                                          trainer.shards))
-    regions = dict(zip(tables, trial.stability_region(trainer.env, batch, grid, sharded)))
+    # Through the episodes' own trial program (on the whole mesh): no compile of its own.
+    regions = dict(zip(tables, trial.stability_region(trainer.env, batch, grid,
+                                                      trainer.evaluate)))
     region_s = time.perf_counter() - t0
     rows = run.rows
     start = "default" if cfg.train.init == "default" else "none"

@@ -5,6 +5,7 @@ import json
 import zipfile
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 from jax.flatten_util import ravel_pytree
@@ -174,6 +175,7 @@ def test_region_area_and_first_fall():
 def test_finish_writes_params_figure_and_summary(full_run, tmp_path_factory):
     out, run = full_run
     summary = train.finish(run, out, seed=3)
+    assert run.trainer.compilations() == 3   # the region ran through the episodes' program
     for key in ("episodes", "fitness_first", "fitness_last", "wall_s", "devices", "backend"):
         assert key in summary
     assert set(summary["area_ns2"]) == {"none", "default", "learned"}
@@ -199,6 +201,32 @@ def test_finish_writes_params_figure_and_summary(full_run, tmp_path_factory):
     best = run.trainer.table(run.state._replace(mean=run.best.mean))
     for name in export.TABLE_FIELDS:
         np.testing.assert_array_equal(ex.table[name], np.asarray(getattr(best, name)))
+
+
+def test_trainer_evaluate_runs_tables_by_pushes_in_the_episode_program(full_run, trainer):
+    _, run = full_run
+    spec = trainer.cfg.table
+    tables = [policy.zeros(spec), policy.default_table(spec), trainer.table(run.state),
+              policy.default_table(spec), policy.zeros(spec)]     # 5 tables, 3 slots
+    stack = jax.tree.map(lambda *x: jnp.stack(x), *tables)
+    pushes = trainer.validation_pushes(0)                          # (C + 1) P = 6 pushes
+    full = trainer.evaluate(stack, pushes)                         # 30 pairs, 5 blocks
+    first = trainer.evaluate(stack, jax.tree.map(lambda x: x[:1], pushes))  # blocks of 3
+    assert full.fitness.shape == full.fell.shape == (5, 6) and first.fitness.shape == (5, 1)
+    assert full.visited.shape[:2] == (5, 6)
+    # A trial's result does not depend on its block or its place in it.
+    np.testing.assert_allclose(first.fitness, full.fitness[:, :1], rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(full.fitness[4], full.fitness[0], rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(full.fitness[3], full.fitness[1], rtol=1e-5, atol=1e-6)
+    np.testing.assert_array_equal(full.fell[4], full.fell[0])
+    assert np.all(np.isfinite(full.fitness)) and np.any(full.fitness[0] != full.fitness[1])
+    # The validation score is the mean table's mean over the validation pushes.
+    assert trainer.validate(run.state, pushes) == pytest.approx(
+        float(np.mean(full.fitness[2])), abs=1e-5)
+    assert trainer.compilations() == 3
+    big = policy.zeros(config_lib.TABLE_PRESETS["large"])          # another table's shape
+    with pytest.raises(ConfigError, match="numbers"):
+        trainer.evaluate(jax.tree.map(lambda x: x[None], big), pushes)
 
 
 @pytest.mark.parametrize("argv, message", [

@@ -43,7 +43,8 @@ def _entries(tr, cell_channel):
 
 def test_entries_outside_the_cells_read_cannot_change_a_trial(episode):
     tr, state, _, cand, trials = episode
-    fit, _, visited = (np.asarray(x) for x in trials(cand))
+    res = trials(cand)
+    fit, visited = np.asarray(res.fitness), np.asarray(res.visited)
     p = tr.cfg.es.pushes
     assert visited.shape == (len(fit), int(np.prod(tr.cfg.table.cells)), 2)
     read0 = _entries(tr, visited[:p].any(0))          # candidate 0 meets pushes 0 .. p-1
@@ -54,15 +55,15 @@ def test_entries_outside_the_cells_read_cannot_change_a_trial(episode):
     outside[0, ~read0] = garbage[~read0]
     inside = np.asarray(cand).copy()
     inside[0, read0] = garbage[read0]
-    fit_out = np.asarray(trials(jnp.asarray(outside))[0])
-    fit_in = np.asarray(trials(jnp.asarray(inside))[0])
+    fit_out = np.asarray(trials(jnp.asarray(outside)).fitness)
+    fit_in = np.asarray(trials(jnp.asarray(inside)).fitness)
     np.testing.assert_array_equal(fit_out, fit)             # bit for bit
     assert np.any(fit_in[:p] != fit[:p])                    # the cells read do matter
 
 
 def test_visited_only_updates_only_the_entries_read(episode):
     tr, state, key, cand, trials = episode
-    _, _, visited = (np.asarray(x) for x in trials(cand))
+    visited = np.asarray(trials(cand).visited)
     c, p = tr.cfg.es.candidates, tr.cfg.es.pushes
     per_table = visited.reshape(c + 1, p, *visited.shape[1:]).any(1)
     read = _entries(tr, per_table[:c].any(0))               # read by any candidate
