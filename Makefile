@@ -27,7 +27,7 @@ train: $(STAMP)
 # Two workers (pytest-xdist): XLA runs each process on one core here, and the suite is mostly
 # MJX compiles. The notebooks go first (tests/conftest.py), one test at a time per worker.
 test: $(STAMP)
-	$(PY) -m pytest -q -n 2 --dist loadgroup tests
+	$(PY) -m pytest -q -n 2 --dist loadgroup --durations=25 tests
 
 clean:
 	rm -rf $(VENV) .cache
