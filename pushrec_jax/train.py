@@ -224,6 +224,8 @@ class Trainer:
             raise ConfigError(f"Trainer.evaluate: tables of {flat.shape[1:]} numbers, this "
                               f"trainer's table has {self.x0.size}")
         n, m = flat.shape[0], int(pushes.impulse_ns.shape[0])
+        if n == 0 or m == 0:
+            raise ConfigError(f"Trainer.evaluate: {n} tables x {m} pushes, nothing to run")
         slots, v = self.cfg.es.candidates + 1, self.validation_size
         ti, pi = np.repeat(np.arange(n), m), np.tile(np.arange(m), n)
         parts, b = [], 0

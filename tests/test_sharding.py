@@ -28,8 +28,14 @@ SCRIPT = textwrap.dedent("""
         for ep in range(2):
             state, m = tr.train_step(state, tr.hyper, train.episode_key(0, ep))
             fits.append(float(m.fitness_mean))
-        out[n] = (np.asarray(state.mean), fits, tr.mesh.devices.size)
+        # Any tables x pushes through the same program (Trainer.evaluate: no compile).
+        tabs = jax.tree.map(lambda *x: jax.numpy.stack(x), tr.table(state), tr.table(tr.init()))
+        ev = tr.evaluate(tabs, jax.tree.map(lambda x: x[:5], tr.validation_pushes(0)))
+        assert tr.compilations() == 3
+        out[n] = (np.asarray(state.mean), fits, tr.mesh.devices.size, ev)
     assert out[1][2] == 1 and out[4][2] == 4
+    assert out[4][3].fitness.shape == (2, 5)
+    np.testing.assert_allclose(out[1][3].fitness, out[4][3].fitness, rtol=1e-4, atol=1e-4)
     # Measured: at most 5.1e-7 apart in the table (7e-6 relative) after 2 episodes.
     np.testing.assert_allclose(out[1][0], out[4][0], rtol=1e-4, atol=1e-5)
     np.testing.assert_allclose(out[1][1], out[4][1], rtol=1e-4, atol=1e-4)

@@ -227,6 +227,8 @@ def test_trainer_evaluate_runs_tables_by_pushes_in_the_episode_program(full_run,
     big = policy.zeros(config_lib.TABLE_PRESETS["large"])          # another table's shape
     with pytest.raises(ConfigError, match="numbers"):
         trainer.evaluate(jax.tree.map(lambda x: x[None], big), pushes)
+    with pytest.raises(ConfigError, match="nothing to run"):
+        trainer.evaluate(stack, jax.tree.map(lambda x: x[:0], pushes))
 
 
 @pytest.mark.parametrize("argv, message", [
