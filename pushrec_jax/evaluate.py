@@ -54,7 +54,8 @@ def region_polygon(region: trial.Region, phase: int = 0) -> np.ndarray:
 
 def plot_regions(regions: dict, path: str | os.PathLike | None = None, title: str = "",
                  ax=None):
-    """Draw each named region (phase 0, and the phase mean dashed when there are several)."""
+    """Draw each named region: with several walk phases, the mean of the phases' radii
+    (solid, filled) and the worst phase's, direction by direction (dashed)."""
     import matplotlib
     if ax is None and path is not None:
         matplotlib.use("Agg")
