@@ -90,3 +90,18 @@ def test_a_call_too_short_for_a_run_starts_none(tmp_path):
     assert "gpu_forward: " in stdout and "not started" in stdout
     assert not (tmp_path / "calls").exists()
     assert (out / "runs.tgz").is_file()
+
+
+def test_a_run_finished_at_its_episodes_is_not_started_again(tmp_path):
+    kept = tmp_path / "experiments" / "gpu_runs" / "gpu_forward"
+    kept.mkdir(parents=True)
+    (kept / "checkpoint.npz").write_bytes(b"")
+    (kept / "summary.json").write_text('{\n  "episodes": 300,\n  "trials_per_episode": 4096\n}')
+    _, stdout = _run(tmp_path, 570)
+    assert "gpu_forward: finished at episode 300 before this call, not started" in stdout
+    assert (tmp_path / "calls").read_text().split() == ["runs/gpu_stand_base"]
+    # Finished short of its episodes (the folder the first call copied), it is taken on.
+    (tmp_path / "runs" / "gpu_forward" / "summary.json").write_text(
+        '{\n  "episodes": 250,\n  "trials_per_episode": 4096\n}')
+    _run(tmp_path, 571)
+    assert "runs/gpu_forward" in (tmp_path / "calls").read_text().split()
