@@ -8,10 +8,10 @@
 # Each run goes on from where the repo's experiments/gpu_runs/<name>/ left it (the
 # checkpoint, config and metrics of the last device call that got a machine), or from
 # runs/<name>/ when that folder is carried and has a checkpoint; a run whose summary.json
-# is at its target episodes already is skipped (walking forward since session 14). A run still going when
-# its time is up is stopped (its checkpoint stays, every 5 episodes) and then finished at
-# the episode it reached (`--resume --episodes N`: the export, the region, summary.json),
-# for which FINISH seconds are kept back. Writes a log per run, a progress line every
+# is at its target episodes already is skipped (walking forward since session 14). A run
+# still going when its time is up is stopped (its checkpoint stays, every 5 episodes) and
+# then finished at the episode it reached (`--resume --episodes N`: the export, the
+# region, summary.json), for which FINISH seconds are kept back. Writes a log per run, a progress line every
 # 30 s and runs.tgz under $OUT; runs.tgz holds runs/<name>/ and the updated
 # experiments/gpu_runs/<name>/: unpack it in the repo root and commit the latter.
 #
@@ -46,7 +46,7 @@ take_on() {   # NAME EPISODES [train_es.py flags]
         mkdir -p "$dir" && cp "$kept"/* "$dir"/
     fi
     # A run already finished at its episodes (its kept summary says so) costs no device time.
-    if grep -q "\"episodes\": $episodes," "$dir/summary.json" 2>/dev/null; then
+    if grep -Eq "\"episodes\": *$episodes *[,}]" "$dir/summary.json" 2>/dev/null; then
         echo "$name: finished at episode $episodes before this call, not started"; return
     fi
     local budget=$(( $(left) - FINISH ))
