@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Take the `gpu` tables on in one device call (docs/RESULTS.md), one run after the other:
 # first the walking-forward run to 300 episodes (the 1.5x walking target), then the
-# standing run to 100, each for as long as the call's $T seconds allow.
+# standing run to 100, then a second walking seed to 300, each for as long as the call's
+# $T seconds allow.
 #
 #   T=570 bash experiments/gpu_tables.sh      # on the device machine, carry [".whl"]
 #
@@ -77,6 +78,9 @@ take_on() {   # NAME EPISODES [train_es.py flags]
 
 take_on gpu_forward 300 --set env.walk=forward --set train.checkpoint_every=5
 take_on gpu_stand_base 100
+# A second walking seed (session 15): how wide the spread of 300-episode walking runs is
+# (session 9's reached 1.50x the bare walk, session 14's gpu_forward 1.44x).
+take_on gpu_forward_s1 300 --set env.walk=forward --set train.checkpoint_every=5 --seed 1
 
 pkill -P $PROGRESS 2>/dev/null; kill $PROGRESS 2>/dev/null
 echo "all done at $(( $(date +%s) - S )) s"

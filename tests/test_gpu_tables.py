@@ -50,11 +50,15 @@ def _calls(tmp_path, run):
 
 def test_a_full_call_takes_the_walking_run_on_then_the_standing_one(tmp_path):
     out, _ = _run(tmp_path, 570)
-    assert sorted(p.name for p in out.iterdir()) == ["gpu_forward.log", "gpu_stand_base.log",
-                                                     "progress.log", "runs.tgz"]
-    assert (tmp_path / "calls").read_text().split() == ["runs/gpu_forward",
-                                                        "runs/gpu_stand_base"]
+    assert sorted(p.name for p in out.iterdir()) == [
+        "gpu_forward.log", "gpu_forward_s1.log", "gpu_stand_base.log", "progress.log",
+        "runs.tgz"]
+    assert (tmp_path / "calls").read_text().split() == [
+        "runs/gpu_forward", "runs/gpu_stand_base", "runs/gpu_forward_s1"]
     [fwd], [base] = _calls(tmp_path, "gpu_forward"), _calls(tmp_path, "gpu_stand_base")
+    [seed1] = _calls(tmp_path, "gpu_forward_s1")
+    assert "env.walk=forward" in seed1 and seed1[seed1.index("--seed") + 1] == "1"
+    assert "--seed" not in fwd + base
     assert fwd[:3] == ["experiments/train_es.py", "--preset", "gpu"]
     assert "env.walk=forward" in fwd and fwd[fwd.index("--episodes") + 1] == "300"
     assert "--set" not in base and base[base.index("--episodes") + 1] == "100"
@@ -99,7 +103,8 @@ def test_a_run_finished_at_its_episodes_is_not_started_again(tmp_path):
     (kept / "summary.json").write_text('{\n  "episodes": 300,\n  "trials_per_episode": 4096\n}')
     _, stdout = _run(tmp_path, 570)
     assert "gpu_forward: finished at episode 300 before this call, not started" in stdout
-    assert (tmp_path / "calls").read_text().split() == ["runs/gpu_stand_base"]
+    assert (tmp_path / "calls").read_text().split() == ["runs/gpu_stand_base",
+                                                        "runs/gpu_forward_s1"]
     # Finished short of its episodes (the folder the first call copied), it is taken on.
     (tmp_path / "runs" / "gpu_forward" / "summary.json").write_text(
         '{\n  "episodes": 250,\n  "trials_per_episode": 4096\n}')
