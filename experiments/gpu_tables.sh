@@ -5,6 +5,7 @@
 # $T seconds allow.
 #
 #   T=570 bash experiments/gpu_tables.sh      # on the device machine, carry [".whl"]
+#   T=570 FORWARD_EPISODES=500 bash experiments/gpu_tables.sh   # walking forward on to 500
 #
 # Each run goes on from where the repo's experiments/gpu_runs/<name>/ left it (the
 # checkpoint, config and metrics of the last device call that got a machine), or from
@@ -76,7 +77,7 @@ take_on() {   # NAME EPISODES [train_es.py flags]
         echo -n "$(basename "$(dirname "$f")") $(tail -n 1 "$f" | cut -d, -f1) "; done)"
   done ) > "$OUT/progress.log" 2>&1 & PROGRESS=$!
 
-take_on gpu_forward 300 --set env.walk=forward --set train.checkpoint_every=5
+take_on gpu_forward "${FORWARD_EPISODES:-300}" --set env.walk=forward --set train.checkpoint_every=5
 take_on gpu_stand_base 100
 # A second walking seed (session 15): how wide the spread of 300-episode walking runs is
 # (session 9's reached 1.50x the bare walk, session 14's gpu_forward 1.44x).

@@ -26,7 +26,7 @@ else echo '{}' > "$out/summary.json"; rm -f "$out/need"; fi
 """
 
 
-def _run(tmp_path, t):
+def _run(tmp_path, t, **extra):
     bin_ = tmp_path / "bin"
     bin_.mkdir(exist_ok=True)
     for name, text in (("python3", FAKE_PYTHON), ("nvidia-smi", "#!/bin/bash\necho 0 %\n")):
@@ -35,7 +35,7 @@ def _run(tmp_path, t):
     out = tmp_path / f"out_{t}"
     out.mkdir()
     env = dict(os.environ, PATH=f"{bin_}:{os.environ['PATH']}", OUT=str(out), T=str(t),
-               CALLS=str(tmp_path / "calls"))
+               CALLS=str(tmp_path / "calls"), **extra)
     res = subprocess.run(["bash", str(SCRIPT)], cwd=tmp_path, env=env, capture_output=True,
                          text=True, timeout=60)
     assert res.returncode == 0, res.stderr
@@ -110,3 +110,14 @@ def test_a_run_finished_at_its_episodes_is_not_started_again(tmp_path):
         '{\n  "episodes": 250,\n  "trials_per_episode": 4096\n}')
     _run(tmp_path, 571)
     assert "runs/gpu_forward" in (tmp_path / "calls").read_text().split()
+
+
+def test_a_finished_walking_run_goes_on_to_forward_episodes(tmp_path):
+    kept = tmp_path / "experiments" / "gpu_runs" / "gpu_forward"
+    kept.mkdir(parents=True)
+    for name in ("checkpoint.npz", "config.json"):
+        (kept / name).write_bytes(b"")
+    (kept / "summary.json").write_text('{\n  "episodes": 300,\n  "trials_per_episode": 4096\n}')
+    _run(tmp_path, 570, FORWARD_EPISODES="500")
+    [fwd] = _calls(tmp_path, "gpu_forward")
+    assert "--resume" in fwd and fwd[fwd.index("--episodes") + 1] == "500"
