@@ -25,12 +25,13 @@ TINY = dict(num_timesteps=480, num_envs=8, batch_size=8, num_minibatches=2, unro
             entropy_cost=1e-3, discounting=0.97, reward_scaling=0.01, hidden=(16, 16), seed=0)
 
 
+PPO_ENV_SETS = ["push.like_es=true", "env.trial_s=0.4", "push.time_s=0.1",
+                "recovery.mlp_deadband=0.25"]
+
+
 @pytest.fixture(scope="module")
 def ppo_env(robot):
-    cfg = config_lib.apply_overrides(config_lib.Config(), ["push.like_es=true",
-                                                           "env.trial_s=0.4",
-                                                           "push.time_s=0.1",
-                                                           "recovery.mlp_deadband=0.25"])
+    cfg = config_lib.apply_overrides(config_lib.Config(), PPO_ENV_SETS)
     return PushRecoveryEnv(cfg.validate(), robot)
 
 
@@ -281,6 +282,25 @@ def test_exploration_noise_starts_at_init_std():
     assert np.all(np.abs(stds[1] - 0.1) < 0.02), stds[1]
 
 
+# The time-limit run, in a process of its own: Brax's programs traced a second time in one
+# process come out as different HLO (JAX's tracing caches still hold part of the first
+# trace), so they miss the persistent cache and compile again (about 140 s here). A fresh
+# process traces them as the `trained` fixture did, with TINY's settings, and loads them.
+TIME_LIMIT_RUN = """
+import sys
+import pushrec_jax
+from pushrec_jax.jaxsetup import enable_compilation_cache
+enable_compilation_cache()
+import json
+from pushrec_jax import config as config_lib, ppo
+from pushrec_jax.env import PushRecoveryEnv
+cfg = config_lib.apply_overrides(config_lib.Config(), json.loads(sys.argv[1])).validate()
+s = ppo.run(cfg, json.loads(sys.argv[2]), sys.argv[3], progress=False, figure=False,
+            time_limit_s=1e-3)
+print("SUMMARY", json.dumps(s))
+"""
+
+
 def test_time_limit_stops_at_an_evaluation_with_its_params(ppo_env, tmp_path):
     """`run(time_limit_s=...)` ends training at the first evaluation after step 0, finishes
     the folder from that evaluation's params (export = saved Brax params), and says so."""
@@ -288,11 +308,14 @@ def test_time_limit_stops_at_an_evaluation_with_its_params(ppo_env, tmp_path):
 
     from pushrec_jax import ppo
 
-    cfg = config_lib.apply_overrides(ppo_env.cfg, ["train.region_magnitudes=2",
-                                                   "train.region_max_ns=0.5"]).validate()
-    c = dict(TINY, num_timesteps=4800, num_evals=10)
-    s = ppo.run(cfg, c, tmp_path, progress=False, figure=False, robot=ppo_env.robot,
-                time_limit_s=1e-3)
+    sets = PPO_ENV_SETS + ["train.region_magnitudes=2", "train.region_max_ns=0.5"]
+    cfg = config_lib.apply_overrides(config_lib.Config(), sets).validate()
+    c = dict(TINY)     # evaluations at steps 0, 240 and 480: it stops at 240
+    r = subprocess.run([sys.executable, "-c", TIME_LIMIT_RUN, json.dumps(sets),
+                        json.dumps(c), str(tmp_path)], capture_output=True, text=True,
+                       timeout=1200)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-4000:]
+    s = json.loads(r.stdout.split("SUMMARY ", 1)[1])
     rows = [json.loads(ln) for ln in (tmp_path / "metrics.jsonl").read_text().splitlines()]
     assert s["stopped_early"] is True and len(rows) == 2 and rows[0]["step"] == 0
     assert s["env_steps"] == rows[1]["step"] < c["num_timesteps"]
