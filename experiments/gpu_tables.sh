@@ -10,7 +10,7 @@
 # Each run goes on from where the repo's experiments/gpu_runs/<name>/ left it (the
 # checkpoint, config and metrics of the last device call that got a machine), or from
 # runs/<name>/ when that folder is carried and has a checkpoint; a run whose summary.json
-# is at its target episodes already is skipped (walking forward since session 14). A run
+# is at its target episodes or past them is skipped (walking forward since session 14). A run
 # still going when its time is up is stopped (its checkpoint stays, every 5 episodes) and
 # then finished at the episode it reached (`--resume --episodes N`: the export, the
 # region, summary.json), for which FINISH seconds are kept back. Writes a log per run, a progress line every
@@ -47,9 +47,12 @@ take_on() {   # NAME EPISODES [train_es.py flags]
     if [ ! -f "$dir/checkpoint.npz" ] && [ -f "$kept/checkpoint.npz" ]; then
         mkdir -p "$dir" && cp "$kept"/* "$dir"/
     fi
-    # A run already finished at its episodes (its kept summary says so) costs no device time.
-    if grep -Eq "\"episodes\": *$episodes *[,}]" "$dir/summary.json" 2>/dev/null; then
-        echo "$name: finished at episode $episodes before this call, not started"; return
+    # A run already finished at its episodes or past them (its kept summary says so) costs
+    # no device time.
+    local done_at; done_at=$(grep -Eo '"episodes": *[0-9]+' "$dir/summary.json" 2>/dev/null \
+        | grep -Eo '[0-9]+$' | head -n 1)
+    if [ -n "$done_at" ] && [ "$done_at" -ge "$episodes" ]; then
+        echo "$name: finished at episode $done_at before this call, not started"; return
     fi
     local budget=$(( $(left) - FINISH ))
     if [ "$budget" -le 60 ]; then echo "$name: $(left) s left, not started"; return; fi

@@ -121,3 +121,8 @@ def test_a_finished_walking_run_goes_on_to_forward_episodes(tmp_path):
     _run(tmp_path, 570, FORWARD_EPISODES="500")
     [fwd] = _calls(tmp_path, "gpu_forward")
     assert "--resume" in fwd and fwd[fwd.index("--episodes") + 1] == "500"
+    # Finished past the target (cut at 360 on the way to 500): not started at 300.
+    (tmp_path / "runs" / "gpu_forward" / "summary.json").write_text('{"episodes": 360}')
+    _, stdout = _run(tmp_path, 571)
+    assert "gpu_forward: finished at episode 360 before this call, not started" in stdout
+    assert len(_calls(tmp_path, "gpu_forward")) == 1
