@@ -293,7 +293,6 @@ from pushrec_jax.jaxsetup import enable_compilation_cache
 enable_compilation_cache()
 import json
 from pushrec_jax import config as config_lib, ppo
-from pushrec_jax.env import PushRecoveryEnv
 cfg = config_lib.apply_overrides(config_lib.Config(), json.loads(sys.argv[1])).validate()
 s = ppo.run(cfg, json.loads(sys.argv[2]), sys.argv[3], progress=False, figure=False,
             time_limit_s=1e-3)
