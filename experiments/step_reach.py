@@ -1,0 +1,325 @@
+"""How far the step strategy can reach standing: the two probes behind the 2x standing target.
+
+    python experiments/step_reach.py lateral --json            # default landing vs crossover
+    python experiments/step_reach.py lateral --trace 1.75 --figure docs/figures/step_reach_lateral.png
+    python experiments/step_reach.py sagittal --json           # the table's sagittal step swept
+
+Both push the default table (`policy.default_table`) standing, MJX at `sim.dt_s` (0.002 here
+unless `--set` says otherwise), magnitudes 1.25 to 2.75 N·s in steps of 0.125, and report
+the largest push survived below the first fall per direction.
+
+`lateral` runs each direction twice: with the walk's capture landing (the swing foot stays on
+its own side of the support foot, `walk.capture_min_width_m`), and with a **crossover**
+landing: when the capture point lies beyond the support foot's centre by more than
+`--trigger` m, the free foot lands across it, `-side * clip(beyond + foot_y, --clear,
+--max-width)` from it. The model has no contact between the feet or the legs, so in MJX the
+crossing foot passes through the other one: the crossover figure is an upper bound on what
+the robot could do, not a controller for it. After a capture step the walk takes a closing
+step, which here un-crosses the feet; with `--hold` a crossover step ends in STOP instead,
+the feet left crossed. The landing rule (`walk._landing`) and, with `--hold`, the closing
+flag (`walk.walk_step`) are swapped in this process only; nothing else changes.
+
+`sagittal` sweeps the table's sagittal step entries (deadband, punch, gain, saturation of the
+gyro input; the other entries as the default table) at 0 and 180 degrees, one compile for
+the whole sweep (the tables are the candidate axis of `trial.evaluate`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import sys
+import time
+from pathlib import Path
+
+MAGNITUDES = [1.25 + 0.125 * i for i in range(13)]     # 1.25 ... 2.75 N·s
+
+
+def parse(argv):
+    from pushrec_jax import config as config_lib
+    from pushrec_jax.config import ConfigError
+
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("probe", choices=("lateral", "sagittal"))
+    p.add_argument("--directions", default=None, metavar="DEG,DEG",
+                   help="lateral: 67.5,90,112.5; sagittal: 0,180")
+    p.add_argument("--clear", type=float, default=0.09, help="crossover: least width, m")
+    p.add_argument("--max-width", type=float, default=0.18, help="crossover: most width, m")
+    p.add_argument("--trigger", type=float, default=0.03,
+                   help="crossover: the capture point this far across the support foot, m")
+    p.add_argument("--hold", action="store_true",
+                   help="crossover: stop in the crossed stance (no closing step after it)")
+    p.add_argument("--trace", type=float, default=None, metavar="J",
+                   help="lateral: print one crossover push of J N·s toward +y tick by tick")
+    p.add_argument("--figure", default=None, metavar="PATH.png", help="with --trace: draw it")
+    p.add_argument("--set", action="append", default=[], metavar="a.b=value")
+    p.add_argument("--json", action="store_true")
+    args = p.parse_args(argv)
+    try:
+        default_dirs = "67.5,90,112.5" if args.probe == "lateral" else "0,180"
+        try:
+            args.directions = [float(d) for d in (args.directions or default_dirs).split(",")]
+        except ValueError:
+            raise ConfigError(f"--directions {args.directions!r}: not a list of degrees")
+        if not 0.0 < args.clear < args.max_width:
+            raise ConfigError("need 0 < --clear < --max-width")
+        if args.trigger < 0.0:
+            raise ConfigError("--trigger must be >= 0")
+        if args.trace is not None and (args.probe != "lateral" or not args.trace > 0.0):
+            raise ConfigError("--trace takes a positive impulse, with the lateral probe")
+        if args.figure and (args.trace is None or not Path(args.figure).parent.is_dir()):
+            raise ConfigError(f"--figure {args.figure}: needs --trace and an existing folder")
+        cfg = config_lib.apply_overrides(config_lib.Config(), ["sim.dt_s=0.002"] + args.set)
+        cfg = config_lib.apply_overrides(cfg, ["env.walk=stop"]).validate()
+    except ConfigError as err:
+        p.exit(2, f"step_reach: {err}\n")
+    return args, cfg
+
+
+def crossover_landing(clear_m, max_width_m, trigger_m):
+    """`walk._landing` with a crossover capture step (module docstring)."""
+    import jax.numpy as jnp
+
+    from pushrec_jax import walk
+
+    own = walk._landing
+
+    def landing(p, feet, body, support, velocity, inputs, use_override):
+        swing_end, torso_end, zmp_point = own(p, feet, body, support, velocity, inputs,
+                                              use_override)
+        u_sup = feet[support]
+        side = jnp.where(support == walk.RIGHT, 1.0, -1.0)     # +1: the left foot swings
+        capture = body[:2] + walk._rot2(body[2]) @ inputs.step_target
+        rel = walk._rot2(u_sup[2]).T @ (capture - u_sup[:2])
+        across = use_override & (side * rel[1] < -trigger_m)
+        ry = -side * jnp.clip(-side * rel[1] + p.foot_y, clear_m, max_width_m)
+        rx = jnp.clip(rel[0], -p.capture_reach[0], p.capture_reach[0])
+        crossed = jnp.concatenate([u_sup[:2] + walk._rot2(u_sup[2]) @ jnp.stack([rx, ry]),
+                                   u_sup[2:]])
+        swing_end = jnp.where(across, crossed, swing_end)
+        feet_after = jnp.where(support == walk.RIGHT, jnp.stack([swing_end, u_sup]),
+                               jnp.stack([u_sup, swing_end]))
+        torso_end = jnp.where(across, walk._mid(feet_after[0], feet_after[1]), torso_end)
+        return swing_end, torso_end, zmp_point
+
+    return landing
+
+
+def holding_walk_step():
+    """`walk.walk_step` that ends a capture step landing across the support foot in STOP."""
+    import jax.numpy as jnp
+
+    from pushrec_jax import walk
+
+    own = walk.walk_step
+
+    def walk_step(p, state, command, inputs, obs, dt_s):
+        s, out = own(p, state, command, inputs, obs, dt_s)
+        sup = s.feet[s.support]
+        side = jnp.where(s.support == walk.RIGHT, 1.0, -1.0)
+        rel = walk._rot2(sup[2]).T @ (s.swing_end[:2] - sup[:2])
+        crossed = s.active & s.overridden & (side * rel[1] < 0.0)
+        return s._replace(closing=s.closing | crossed), out
+
+    return walk_step
+
+
+class _Rules:
+    """The landing rule (and with `hold` the closing flag) of one variant, while in `with`."""
+
+    def __init__(self, variant, args):
+        self.variant, self.args = variant, args
+
+    def __enter__(self):
+        from pushrec_jax import walk
+
+        self.own = walk._landing, walk.walk_step
+        if self.variant == "crossover":
+            walk._landing = crossover_landing(self.args.clear, self.args.max_width,
+                                              self.args.trigger)
+            if self.args.hold:
+                walk.walk_step = holding_walk_step()
+
+    def __exit__(self, *exc):
+        from pushrec_jax import walk
+
+        walk._landing, walk.walk_step = self.own
+
+
+def pushes_for(env, directions):
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from pushrec_jax import trial
+    from pushrec_jax.env import push_impulse
+
+    m = np.asarray(MAGNITUDES)
+    imp = np.concatenate([push_impulse(m, d) for d in directions]).astype(np.float32)
+    n = imp.shape[0]
+    return trial.Pushes(jnp.asarray(imp), jnp.full((n,), env.push_step(), jnp.int32),
+                        jnp.zeros((n,), jnp.int32), jax.random.split(jax.random.PRNGKey(0), n))
+
+
+def largest(fell_by_direction):
+    import numpy as np
+
+    from pushrec_jax import trial
+
+    return [float(r) for r in trial.largest_survived(np.asarray(MAGNITUDES),
+                                                     ~np.asarray(fell_by_direction))]
+
+
+def run_lateral(args, cfg):
+    import jax
+    import numpy as np
+
+    from pushrec_jax import policy, trial, walk
+    from pushrec_jax.env import PushRecoveryEnv
+
+    out = {}
+    for variant in ("capture", "crossover"):
+        with _Rules(variant, args):
+            env = PushRecoveryEnv(cfg)
+            table = policy.default_table(env.cfg.table)
+            batch = jax.tree.map(lambda x: x[None], table)
+            res = jax.jit(lambda p, q: trial.evaluate(env, p, q))(
+                batch, pushes_for(env, args.directions))
+            fell = np.asarray(res.fell)[0].reshape(len(args.directions), len(MAGNITUDES))
+        out[variant] = dict(zip([str(d) for d in args.directions], largest(fell)))
+    return out
+
+
+def trace_lateral(args, cfg):
+    """One push of `--trace` N·s toward +y with each landing rule: the tick-by-tick path of
+    the soles, the planned landing and ξ_y, from the push to the fall or the trial's end."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from pushrec_jax import policy, trial, walk
+    from pushrec_jax.env import PushRecoveryEnv
+
+    traces = {}
+    for variant in ("capture", "crossover"):
+        with _Rules(variant, args):
+            env = PushRecoveryEnv(cfg)
+            table = policy.default_table(env.cfg.table)
+            _, tr = jax.jit(lambda p: trial.run(env, p, jnp.asarray([0.0, args.trace]),
+                                                env.push_step()))(table)
+        com, soles = np.asarray(tr.com), np.asarray(tr.soles)
+        xi_y = com[:, 1] + float(env.params.tau) * np.gradient(com[:, 1], env.dt)
+        rows = []
+        for i in range(env.push_step() // env.substeps - 1, env.n_ticks):
+            rows.append({"t_s": round((i + 1) * env.dt, 3),
+                         "ws": walk.WS_NAMES[int(tr.ws[i])],
+                         "support": "LR"[int(tr.support[i])],
+                         "landing_y": round(float(tr.swing_end[i][1]), 3),
+                         "left_y": round(float(soles[i, 0, 1]), 3),
+                         "right_y": round(float(soles[i, 1, 1]), 3),
+                         "xi_y": round(float(xi_y[i]), 3),
+                         "roll_deg": round(float(np.degrees(tr.theta_imu[i][0])), 1)})
+            if bool(tr.fallen[i]):
+                rows[-1]["fell"] = True
+                break
+        traces[variant] = rows
+    return traces, 0.5 * env.spec.foot_size_m[1]
+
+
+def plot_traces(traces, half_width_m, impulse_ns, path):
+    """The soles' lateral extent, the planned landing and ξ_y against time, per rule."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    fig, axes = plt.subplots(1, len(traces), figsize=(5.2 * len(traces), 4.0), sharey=True)
+    titles = {"capture": "the walk's capture landing (no crossing)",
+              "crossover": "crossover landing (upper bound: no foot contacts)"}
+    for ax, (variant, rows) in zip(np.atleast_1d(axes), traces.items()):
+        t = np.array([r["t_s"] for r in rows])
+        for foot, colour in (("left_y", "tab:blue"), ("right_y", "tab:red")):
+            y = np.array([r[foot] for r in rows])
+            ax.fill_between(t, y - half_width_m, y + half_width_m, color=colour, alpha=0.25,
+                            label=f"{foot[:-2]} sole (81 mm)")
+        ax.plot(t, [r["xi_y"] for r in rows], "k", lw=2, label="capture point ξ_y")
+        ax.plot(t, [r["landing_y"] for r in rows], "k:", label="planned landing of the swing foot")
+        if rows[-1].get("fell"):
+            ax.axvline(rows[-1]["t_s"], color="grey", ls="--", label="fall")
+        ax.set_title(titles[variant], fontsize=10)
+        ax.set_xlabel("time (s); the push at %.2f s" % rows[0]["t_s"])
+        ax.grid(alpha=0.3)
+    np.atleast_1d(axes)[0].set_ylabel("y (m), + = toward the push")
+    np.atleast_1d(axes)[0].legend(fontsize=7, loc="upper left")
+    fig.suptitle(f"{impulse_ns:g} N·s toward +y, standing, default table (MJX)", fontsize=11)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def run_sagittal(args, cfg):
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from pushrec_jax import policy, trial
+    from pushrec_jax.env import PushRecoveryEnv
+
+    env = PushRecoveryEnv(cfg)
+    base = policy.default_table(env.cfg.table)._asdict()
+    # (deadband rad/s, punch m, gain m per rad/s, saturation m); the default: 1.0, 0.03, 0.05,
+    # 0.15 (`policy.default_table`).
+    fields = ("deadband", "punch", "gain", "saturation")
+    grid = list(itertools.product([0.6, 1.0], [0.03, 0.06, 0.1], [0.05, 0.1], [0.15, 0.25]))
+    step, sagittal, gyro = 2, 0, 1          # controller, channel, input axes of a cell
+    tables = []
+    for values in grid:
+        t = {k: np.array(a) for k, a in base.items()}
+        for name, v in zip(fields, values):
+            t[name][..., step, sagittal, gyro] = v
+        tables.append(t)
+    batch = policy.TableParams(**{k: jnp.asarray(np.stack([t[k] for t in tables]))
+                                  for k in base})
+    res = jax.jit(lambda p, q: trial.evaluate(env, p, q))(batch,
+                                                          pushes_for(env, args.directions))
+    fell = np.asarray(res.fell).reshape(len(grid), len(args.directions), len(MAGNITUDES))
+    rows = [{"deadband": g[0], "punch_m": g[1], "gain": g[2], "saturation_m": g[3],
+             "largest_ns": dict(zip([str(d) for d in args.directions], largest(f)))}
+            for g, f in zip(grid, fell)]
+    best = {str(d): max(r["largest_ns"][str(d)] for r in rows) for d in args.directions}
+    return {"sweep": rows, "best_ns": best}
+
+
+def main(argv=None) -> int:
+    args, cfg = parse(sys.argv[1:] if argv is None else argv)
+    from pushrec_jax.jaxsetup import enable_compilation_cache
+
+    enable_compilation_cache()
+
+    t0 = time.perf_counter()
+    if args.trace is not None:
+        traces, half_width = trace_lateral(args, cfg)
+        result = {"trace": traces}
+        if args.figure:
+            plot_traces(traces, half_width, args.trace, args.figure)
+    elif args.probe == "lateral":
+        result = {"largest_ns": run_lateral(args, cfg)}
+    else:
+        result = run_sagittal(args, cfg)
+    result.update(probe=args.probe, hold=args.hold, dt_s=cfg.sim.dt_s, magnitudes_ns=MAGNITUDES,
+                  wall_s=round(time.perf_counter() - t0, 1))
+    if args.json:
+        print(json.dumps(result))
+    elif args.trace is not None:
+        for variant, rows in result["trace"].items():
+            print(variant)
+            for row in rows:
+                print("  ".join(f"{k} {v}" for k, v in row.items()))
+    else:
+        print(json.dumps(result, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,80 @@
+"""experiments/step_reach.py: its crossover landing rule (no physics) and its bad input."""
+
+import importlib.util
+from pathlib import Path
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from pushrec_jax import walk
+from pushrec_jax.config import WalkConfig
+
+
+@pytest.fixture(scope="module")
+def probe():
+    spec = importlib.util.spec_from_file_location(
+        "step_reach", Path(__file__).parent.parent / "experiments" / "step_reach.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _land(rule, p, target_y, support=walk.LEFT):
+    feet = jnp.array([[0.0, 1.0, 0.0], [0.0, -1.0, 0.0]]) * jnp.array([1.0, p.foot_y, 1.0])
+    inputs = walk.WalkInputs.zero()._replace(step_target=jnp.array([0.0, target_y]))
+    return rule(p, feet, jnp.zeros(3), jnp.asarray(support, jnp.int32), jnp.zeros(3), inputs,
+                jnp.asarray(True))
+
+
+def test_crossover_lands_the_free_foot_across_the_loaded_one(probe, spec):
+    p = walk.walk_params(WalkConfig(), spec)
+    cross = probe.crossover_landing(clear_m=0.09, max_width_m=0.18, trigger_m=0.03)
+    # Left foot loaded, the capture point 10 cm toward +y (5.4 cm beyond the left foot): the
+    # right foot lands beyond the capture point by the stance half-width, at least `clear`
+    # from the left foot, and the body point's end is the new midpoint.
+    swing, torso_end, _ = _land(cross, p, 0.10)
+    left_y = float(p.foot_y)
+    assert float(swing[1]) == pytest.approx(0.10 + float(p.foot_y), abs=1e-6)
+    assert float(swing[1]) - left_y >= 0.09 - 1e-6
+    assert float(torso_end[1]) == pytest.approx(0.5 * (left_y + float(swing[1])), abs=1e-6)
+    # The walk's own rule keeps the right foot on its side (min width from the left foot).
+    own, _, _ = _land(walk._landing, p, 0.10)
+    assert float(own[1]) <= left_y - 0.07 + 1e-6
+    # Far across, the width is capped; a capture point short of the trigger, or a step
+    # toward the free foot's own side, lands as the walk's rule has it.
+    far, _, _ = _land(cross, p, 0.5)
+    assert float(far[1]) - left_y == pytest.approx(0.18, abs=1e-6)
+    for y in (0.06, -0.05):
+        np.testing.assert_allclose(_land(cross, p, y)[0], _land(walk._landing, p, y)[0])
+
+
+def test_rules_are_swapped_only_inside_their_block(probe):
+    import types
+
+    own = walk._landing, walk.walk_step
+    args = types.SimpleNamespace(clear=0.09, max_width=0.18, trigger=0.03, hold=True)
+    with probe._Rules("crossover", args):
+        assert walk._landing is not own[0] and walk.walk_step is not own[1]
+    assert (walk._landing, walk.walk_step) == own
+    with probe._Rules("capture", args):
+        assert (walk._landing, walk.walk_step) == own
+    with pytest.raises(RuntimeError), probe._Rules("crossover", args):
+        raise RuntimeError("a failed compile")
+    assert (walk._landing, walk.walk_step) == own
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["lateral", "--clear", "0.3"], "need 0 < --clear < --max-width"),
+    (["lateral", "--directions", "90,east"], "not a list of degrees"),
+    (["sagittal", "--trace", "2"], "--trace takes a positive impulse, with the lateral probe"),
+    (["lateral", "--set", "walk.nope=1"], "unknown config key 'walk.nope'"),
+    (["lateral", "--figure", "reach.png"], "--figure reach.png: needs --trace"),
+    (["lateral", "--trace", "2", "--figure", "/no/such/reach.png"], "an existing folder"),
+])
+def test_bad_input_exits_2_with_one_line(probe, argv, message, capsys):
+    with pytest.raises(SystemExit) as exc:
+        probe.main(argv)
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and len(err.splitlines()) == 1, err
