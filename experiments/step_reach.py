@@ -29,6 +29,7 @@ from __future__ import annotations
 import argparse
 import itertools
 import json
+import math
 import sys
 import time
 from pathlib import Path
@@ -51,7 +52,7 @@ def parse(argv):
     p.add_argument("--hold", action="store_true",
                    help="crossover: stop in the crossed stance (no closing step after it)")
     p.add_argument("--trace", type=float, default=None, metavar="J",
-                   help="lateral: print one crossover push of J N·s toward +y tick by tick")
+                   help="lateral: one push of J N·s toward +y under both rules, tick by tick")
     p.add_argument("--figure", default=None, metavar="PATH.png", help="with --trace: draw it")
     p.add_argument("--set", action="append", default=[], metavar="a.b=value")
     p.add_argument("--json", action="store_true")
@@ -62,9 +63,11 @@ def parse(argv):
             args.directions = [float(d) for d in (args.directions or default_dirs).split(",")]
         except ValueError:
             raise ConfigError(f"--directions {args.directions!r}: not a list of degrees")
+        if not all(math.isfinite(d) for d in args.directions):
+            raise ConfigError(f"--directions {args.directions}: not finite")
         if not 0.0 < args.clear < args.max_width:
             raise ConfigError("need 0 < --clear < --max-width")
-        if args.trigger < 0.0:
+        if not args.trigger >= 0.0:
             raise ConfigError("--trigger must be >= 0")
         if args.trace is not None and (args.probe != "lateral" or not args.trace > 0.0):
             raise ConfigError("--trace takes a positive impulse, with the lateral probe")

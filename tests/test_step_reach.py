@@ -67,6 +67,8 @@ def test_rules_are_swapped_only_inside_their_block(probe):
 @pytest.mark.parametrize("argv, message", [
     (["lateral", "--clear", "0.3"], "need 0 < --clear < --max-width"),
     (["lateral", "--directions", "90,east"], "not a list of degrees"),
+    (["lateral", "--directions", "90,nan"], "not finite"),
+    (["lateral", "--trigger", "nan"], "--trigger must be >= 0"),
     (["sagittal", "--trace", "2"], "--trace takes a positive impulse, with the lateral probe"),
     (["lateral", "--set", "walk.nope=1"], "unknown config key 'walk.nope'"),
     (["lateral", "--figure", "reach.png"], "--figure reach.png: needs --trace"),
