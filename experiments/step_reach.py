@@ -4,8 +4,8 @@
     python experiments/step_reach.py lateral --trace 1.75 --figure docs/figures/step_reach_lateral.png
     python experiments/step_reach.py sagittal --json           # the table's sagittal step swept
 
-Both push the default table (`policy.default_table`) standing, MJX at `sim.dt_s` (0.002 here
-unless `--set` says otherwise), magnitudes 1.25 to 2.75 N·s in steps of 0.125, and report
+Both push the default table (`policy.default_table`), or an export's (`--params`, with its
+own config), standing, MJX at `sim.dt_s` (0.002 here unless `--set` says otherwise), magnitudes 1.25 to 2.75 N·s in steps of 0.125, and report
 the largest push survived below the first fall per direction.
 
 `lateral` runs each direction twice: with the walk's capture landing (the swing foot stays on
@@ -39,10 +39,13 @@ MAGNITUDES = [1.25 + 0.125 * i for i in range(13)]     # 1.25 ... 2.75 N·s
 
 def parse(argv):
     from pushrec_jax import config as config_lib
+    from pushrec_jax import export
     from pushrec_jax.config import ConfigError
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("probe", choices=("lateral", "sagittal"))
+    p.add_argument("--params", default=None, metavar="PATH.npz",
+                   help="an exported table (default: the hand-tuned one)")
     p.add_argument("--directions", default=None, metavar="DEG,DEG",
                    help="lateral: 67.5,90,112.5; sagittal: 0,180")
     p.add_argument("--clear", type=float, default=0.09, help="crossover: least width, m")
@@ -73,11 +76,24 @@ def parse(argv):
             raise ConfigError("--trace takes a positive impulse, with the lateral probe")
         if args.figure and (args.trace is None or not Path(args.figure).parent.is_dir()):
             raise ConfigError(f"--figure {args.figure}: needs --trace and an existing folder")
-        cfg = config_lib.apply_overrides(config_lib.Config(), ["sim.dt_s=0.002"] + args.set)
+        cfg = config_lib.Config()
+        if args.params:
+            ex = export.load(args.params)
+            if ex.policy_kind != "table":
+                raise ConfigError(f"--params {args.params}: a {ex.policy_kind} export, not a table")
+            cfg = config_lib.from_dict(config_lib.Config, ex.config)
+        cfg = config_lib.apply_overrides(cfg, ["sim.dt_s=0.002"] + args.set)
         cfg = config_lib.apply_overrides(cfg, ["env.walk=stop"]).validate()
-    except ConfigError as err:
+    except (ConfigError, export.ExportError) as err:
         p.exit(2, f"step_reach: {err}\n")
     return args, cfg
+
+
+def the_table(args, env):
+    """The table pushed: `--params`'s, or the hand-tuned default."""
+    from pushrec_jax import evaluate
+
+    return evaluate.named_table(args.params or "default", env.cfg.table, env.robot)[0]
 
 
 def crossover_landing(clear_m, max_width_m, trigger_m):
@@ -178,20 +194,24 @@ def run_lateral(args, cfg):
     import jax
     import numpy as np
 
-    from pushrec_jax import policy, trial, walk
+    from pushrec_jax import trial
     from pushrec_jax.env import PushRecoveryEnv
 
-    out = {}
+    out, pattern = {}, {}
     for variant in ("capture", "crossover"):
         with _Rules(variant, args):
             env = PushRecoveryEnv(cfg)
-            table = policy.default_table(env.cfg.table)
+            table = the_table(args, env)
             batch = jax.tree.map(lambda x: x[None], table)
             res = jax.jit(lambda p, q: trial.evaluate(env, p, q))(
                 batch, pushes_for(env, args.directions))
             fell = np.asarray(res.fell)[0].reshape(len(args.directions), len(MAGNITUDES))
-        out[variant] = dict(zip([str(d) for d in args.directions], largest(fell)))
-    return out
+        names = [str(d) for d in args.directions]
+        out[variant] = dict(zip(names, largest(fell)))
+        # Every magnitude, "." survived and "X" fell: a push past the first fall may stand.
+        pattern[variant] = {n: "".join("X" if f else "." for f in row)
+                            for n, row in zip(names, fell)}
+    return out, pattern
 
 
 def trace_lateral(args, cfg):
@@ -201,14 +221,14 @@ def trace_lateral(args, cfg):
     import jax.numpy as jnp
     import numpy as np
 
-    from pushrec_jax import policy, trial, walk
+    from pushrec_jax import trial, walk
     from pushrec_jax.env import PushRecoveryEnv
 
     traces = {}
     for variant in ("capture", "crossover"):
         with _Rules(variant, args):
             env = PushRecoveryEnv(cfg)
-            table = policy.default_table(env.cfg.table)
+            table = the_table(args, env)
             _, tr = jax.jit(lambda p: trial.run(env, p, jnp.asarray([0.0, args.trace]),
                                                 env.push_step()))(table)
         com, soles = np.asarray(tr.com), np.asarray(tr.soles)
@@ -270,9 +290,9 @@ def run_sagittal(args, cfg):
     from pushrec_jax.env import PushRecoveryEnv
 
     env = PushRecoveryEnv(cfg)
-    base = policy.default_table(env.cfg.table)._asdict()
-    # (deadband rad/s, punch m, gain m per rad/s, saturation m); the default: 1.0, 0.03, 0.05,
-    # 0.15 (`policy.default_table`).
+    base = the_table(args, env)._asdict()
+    # (deadband rad/s, punch m, gain m per rad/s, saturation m), set in every cell; the
+    # default table's: 1.0, 0.03, 0.05, 0.15 (`policy.default_table`).
     fields = ("deadband", "punch", "gain", "saturation")
     grid = list(itertools.product([0.6, 1.0], [0.03, 0.06, 0.1], [0.05, 0.1], [0.15, 0.25]))
     step, sagittal, gyro = 2, 0, 1          # controller, channel, input axes of a cell
@@ -307,10 +327,11 @@ def main(argv=None) -> int:
         if args.figure:
             plot_traces(traces, half_width, args.trace, args.figure)
     elif args.probe == "lateral":
-        result = {"largest_ns": run_lateral(args, cfg)}
+        largest_ns, pattern = run_lateral(args, cfg)
+        result = {"largest_ns": largest_ns, "survived": pattern}
     else:
         result = run_sagittal(args, cfg)
-    result.update(probe=args.probe, hold=args.hold, dt_s=cfg.sim.dt_s, magnitudes_ns=MAGNITUDES,
+    result.update(probe=args.probe, table=args.params or "default", hold=args.hold, dt_s=cfg.sim.dt_s, magnitudes_ns=MAGNITUDES,
                   wall_s=round(time.perf_counter() - t0, 1))
     if args.json:
         print(json.dumps(result))

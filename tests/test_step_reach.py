@@ -69,6 +69,7 @@ def test_rules_are_swapped_only_inside_their_block(probe):
     (["lateral", "--directions", "90,east"], "not a list of degrees"),
     (["lateral", "--directions", "90,nan"], "not finite"),
     (["lateral", "--trigger", "nan"], "--trigger must be >= 0"),
+    (["lateral", "--params", "/no/such/table.npz"], "/no/such/table.npz"),
     (["sagittal", "--trace", "2"], "--trace takes a positive impulse, with the lateral probe"),
     (["lateral", "--set", "walk.nope=1"], "unknown config key 'walk.nope'"),
     (["lateral", "--figure", "reach.png"], "--figure reach.png: needs --trace"),
