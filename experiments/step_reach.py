@@ -96,6 +96,16 @@ def the_table(args, env):
     return evaluate.named_table(args.params or "default", env.cfg.table, env.robot)[0]
 
 
+def own_side_offset(support_pose, point, support):
+    """How far `point` lies beside the support foot toward the free foot's own side, in the
+    support foot's frame (m; < 0: across the support foot's centre)."""
+    from pushrec_jax import walk
+
+    side = (support == walk.RIGHT) * 2.0 - 1.0      # +1: the left foot is the free one
+    rel = walk._rot2(support_pose[2]).T @ (point - support_pose[:2])
+    return side * rel[1], rel[0], side
+
+
 def crossover_landing(clear_m, max_width_m, trigger_m):
     """`walk._landing` with a crossover capture step (module docstring)."""
     import jax.numpy as jnp
@@ -108,12 +118,11 @@ def crossover_landing(clear_m, max_width_m, trigger_m):
         swing_end, torso_end, zmp_point = own(p, feet, body, support, velocity, inputs,
                                               use_override)
         u_sup = feet[support]
-        side = jnp.where(support == walk.RIGHT, 1.0, -1.0)     # +1: the left foot swings
         capture = body[:2] + walk._rot2(body[2]) @ inputs.step_target
-        rel = walk._rot2(u_sup[2]).T @ (capture - u_sup[:2])
-        across = use_override & (side * rel[1] < -trigger_m)
-        ry = -side * jnp.clip(-side * rel[1] + p.foot_y, clear_m, max_width_m)
-        rx = jnp.clip(rel[0], -p.capture_reach[0], p.capture_reach[0])
+        beside, ahead, side = own_side_offset(u_sup, capture, support)
+        across = use_override & (beside < -trigger_m)
+        ry = -side * jnp.clip(-beside + p.foot_y, clear_m, max_width_m)
+        rx = jnp.clip(ahead, -p.capture_reach[0], p.capture_reach[0])
         crossed = jnp.concatenate([u_sup[:2] + walk._rot2(u_sup[2]) @ jnp.stack([rx, ry]),
                                    u_sup[2:]])
         swing_end = jnp.where(across, crossed, swing_end)
@@ -127,18 +136,14 @@ def crossover_landing(clear_m, max_width_m, trigger_m):
 
 def holding_walk_step():
     """`walk.walk_step` that ends a capture step landing across the support foot in STOP."""
-    import jax.numpy as jnp
-
     from pushrec_jax import walk
 
     own = walk.walk_step
 
     def walk_step(p, state, command, inputs, obs, dt_s):
         s, out = own(p, state, command, inputs, obs, dt_s)
-        sup = s.feet[s.support]
-        side = jnp.where(s.support == walk.RIGHT, 1.0, -1.0)
-        rel = walk._rot2(sup[2]).T @ (s.swing_end[:2] - sup[:2])
-        crossed = s.active & s.overridden & (side * rel[1] < 0.0)
+        beside = own_side_offset(s.feet[s.support], s.swing_end[:2], s.support)[0]
+        crossed = s.active & s.overridden & (beside < 0.0)
         return s._replace(closing=s.closing | crossed), out
 
     return walk_step
@@ -167,18 +172,10 @@ class _Rules:
 
 
 def pushes_for(env, directions):
-    import jax
-    import jax.numpy as jnp
-    import numpy as np
-
+    """Every direction x `MAGNITUDES`, standing, as one batch (direction-major)."""
     from pushrec_jax import trial
-    from pushrec_jax.env import push_impulse
 
-    m = np.asarray(MAGNITUDES)
-    imp = np.concatenate([push_impulse(m, d) for d in directions]).astype(np.float32)
-    n = imp.shape[0]
-    return trial.Pushes(jnp.asarray(imp), jnp.full((n,), env.push_step(), jnp.int32),
-                        jnp.zeros((n,), jnp.int32), jax.random.split(jax.random.PRNGKey(0), n))
+    return trial.region_pushes(env, trial.Grid(tuple(directions), tuple(MAGNITUDES)))
 
 
 def largest(fell_by_direction):
