@@ -247,7 +247,7 @@ def trace_lateral(args, cfg):
     return traces, 0.5 * env.spec.foot_size_m[1]
 
 
-def plot_traces(traces, half_width_m, impulse_ns, path):
+def plot_traces(traces, half_width_m, impulse_ns, table_name, path):
     """The soles' lateral extent, the planned landing and ξ_y against time, per rule."""
     import matplotlib
     matplotlib.use("Agg")
@@ -262,7 +262,7 @@ def plot_traces(traces, half_width_m, impulse_ns, path):
         for foot, colour in (("left_y", "tab:blue"), ("right_y", "tab:red")):
             y = np.array([r[foot] for r in rows])
             ax.fill_between(t, y - half_width_m, y + half_width_m, color=colour, alpha=0.25,
-                            label=f"{foot[:-2]} sole (81 mm)")
+                            label=f"{foot[:-2]} sole ({2000 * half_width_m:.0f} mm)")
         ax.plot(t, [r["xi_y"] for r in rows], "k", lw=2, label="capture point ξ_y")
         ax.plot(t, [r["landing_y"] for r in rows], "k:", label="planned landing of the swing foot")
         if rows[-1].get("fell"):
@@ -272,7 +272,8 @@ def plot_traces(traces, half_width_m, impulse_ns, path):
         ax.grid(alpha=0.3)
     np.atleast_1d(axes)[0].set_ylabel("y (m), + = toward the push")
     np.atleast_1d(axes)[0].legend(fontsize=7, loc="upper left")
-    fig.suptitle(f"{impulse_ns:g} N·s toward +y, standing, default table (MJX)", fontsize=11)
+    fig.suptitle(f"{impulse_ns:g} N·s toward +y, standing, table {table_name} (MJX)",
+                 fontsize=11)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -322,7 +323,8 @@ def main(argv=None) -> int:
         traces, half_width = trace_lateral(args, cfg)
         result = {"trace": traces}
         if args.figure:
-            plot_traces(traces, half_width, args.trace, args.figure)
+            plot_traces(traces, half_width, args.trace, args.params or "default",
+                        args.figure)
     elif args.probe == "lateral":
         largest_ns, pattern = run_lateral(args, cfg)
         result = {"largest_ns": largest_ns, "survived": pattern}
