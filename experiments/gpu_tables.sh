@@ -6,6 +6,11 @@
 #
 #   T=570 bash experiments/gpu_tables.sh      # on the device machine, carry [".whl"]
 #   T=570 FORWARD_EPISODES=500 bash experiments/gpu_tables.sh   # walking forward on to 500
+#   T=570 STAND_EPISODES=80 bash experiments/gpu_tables.sh      # standing left at 80: the
+#                                                                 # second walking seed first
+#   T=570 TUNE_EPISODES=100 STAND_EPISODES=80 SEED1_EPISODES=0 bash experiments/gpu_tables.sh
+#       # only the fine-tune: assets/tables/merged.npz trained on walking pushes at a
+#       # smaller step (train.init, session 17)
 #
 # Each run goes on from where the repo's experiments/gpu_runs/<name>/ left it (the
 # checkpoint, config and metrics of the last device call that got a machine), or from
@@ -43,6 +48,7 @@ print(e if not s.is_file() or json.loads(s.read_text())["episodes"] != e else ""
 
 take_on() {   # NAME EPISODES [train_es.py flags]
     local name=$1 episodes=$2; shift 2
+    if [ "$episodes" -le 0 ]; then echo "$name: not asked for (0 episodes)"; return; fi
     local dir=runs/$name kept=experiments/gpu_runs/$name log=$OUT/$name.log
     if [ ! -f "$dir/checkpoint.npz" ] && [ -f "$kept/checkpoint.npz" ]; then
         mkdir -p "$dir" && cp "$kept"/* "$dir"/
@@ -81,10 +87,17 @@ take_on() {   # NAME EPISODES [train_es.py flags]
   done ) > "$OUT/progress.log" 2>&1 & PROGRESS=$!
 
 take_on gpu_forward "${FORWARD_EPISODES:-300}" --set env.walk=forward --set train.checkpoint_every=5
-take_on gpu_stand_base 100
+# The walking table of assets/tables/merged.npz (gpu_forward's, episode 250) trained on at
+# half the perturbation and 0.4x the step: a polish of the plateau, not asked for unless
+# TUNE_EPISODES is set (session 17).
+take_on gpu_forward_tune "${TUNE_EPISODES:-0}" --set env.walk=forward \
+    --set train.checkpoint_every=5 --set train.init=assets/tables/merged.npz \
+    --set es.sigma=0.1 --set es.learning_rate=0.02
+take_on gpu_stand_base "${STAND_EPISODES:-100}"
 # A second walking seed (session 15): how wide the spread of 300-episode walking runs is
 # (session 9's reached 1.50x the bare walk, session 14's gpu_forward 1.44x).
-take_on gpu_forward_s1 300 --set env.walk=forward --set train.checkpoint_every=5 --seed 1
+take_on gpu_forward_s1 "${SEED1_EPISODES:-300}" --set env.walk=forward \
+    --set train.checkpoint_every=5 --seed 1
 
 pkill -P $PROGRESS 2>/dev/null; kill $PROGRESS 2>/dev/null
 echo "all done at $(( $(date +%s) - S )) s"

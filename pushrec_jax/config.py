@@ -317,7 +317,9 @@ class TrainConfig:
     """The episode loop (train.py) and its final evaluation."""
 
     episodes: int = 100
-    init: str = "default"              # start from the hand-tuned table or from zeros
+    # The start: the hand-tuned table (default), zeros, or an exported table (PATH.npz, the
+    # table only; its bins must be this config's `table`): go on training the robot's table.
+    init: str = "default"
     checkpoint_every: int = 10         # episodes between checkpoints
     region_directions: int = 16        # stability-region grid of the final evaluation
     region_max_ns: float = 3.0
@@ -333,8 +335,10 @@ class TrainConfig:
                                        # for bit at equal shards >= 2 D (evaluate_sharded)
 
     def validate(self) -> None:
-        if self.init not in ("default", "zeros"):
-            raise ConfigError(f"train.init must be default or zeros, got {self.init!r}")
+        if not isinstance(self.init, str) or (self.init not in ("default", "zeros")
+                                              and not self.init.endswith(".npz")):
+            raise ConfigError(f"train.init must be default, zeros or a table export "
+                              f"PATH.npz, got {self.init!r}")
         for n in ("episodes", "checkpoint_every", "region_directions", "region_magnitudes",
                   "region_phases"):
             v = getattr(self, n)
@@ -373,7 +377,28 @@ class Config:
         if self.es.hold_off and self.train.init == "zeros":
             raise ConfigError("es.hold_off=true with train.init=zeros leaves nothing to learn "
                               "(every entry of the zero table is off)")
+        if self.train.init not in ("default", "zeros"):
+            init_table_spec(self.train.init, self.table)
         return self
+
+
+def init_table_spec(path: str, table: TableSpec) -> TableSpec:
+    """Check that `path` (train.init) is a table export whose bins are `table`'s."""
+    from pushrec_jax import export
+
+    try:
+        ex = export.load(path)
+        if ex.policy_kind != "table":
+            raise export.ExportError(f"policy_kind is {ex.policy_kind!r}, not 'table'")
+    except export.ExportError as err:
+        raise ConfigError(f"train.init={path}: {err}") from None
+    spec = export.table_spec(ex)
+    if spec != table:
+        what = (f"cells {ex.cells()}, this config's {table.cells}" if ex.cells() != table.cells
+                else "other bin edges than this config's table")
+        raise ConfigError(f"train.init={path}: its table has {what}; set table.* to match "
+                          f"(the gpu preset's table for the large exports)")
+    return spec
 
 
 def _positive(obj, *names: str) -> None:

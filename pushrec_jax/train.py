@@ -76,6 +76,17 @@ def preset_config(name: str, overrides: list[str] = (), base: Config | None = No
     return config_lib.apply_overrides(cfg, list(overrides)).validate()
 
 
+def start_table(cfg: Config) -> policy.TableParams:
+    """The table training starts from (`train.init`): the hand-tuned one, zeros, or an
+    export's table (its bins checked against `cfg.table` by `Config.validate`)."""
+    if cfg.train.init == "default":
+        return policy.default_table(cfg.table)
+    if cfg.train.init == "zeros":
+        return policy.zeros(cfg.table)
+    config_lib.init_table_spec(cfg.train.init, cfg.table)
+    return export.table_params(export.load(cfg.train.init))
+
+
 def parameter_bounds(cfg: Config) -> tuple[policy.TableParams, policy.TableParams,
                                            policy.TableParams]:
     """(scale, lower, upper) as tables: deadband, saturation >= 0; punch in [0, limit];
@@ -123,8 +134,7 @@ class Trainer:
         e = cfg.es
         self.strategy = es.make(e.algorithm, e.candidates, e.optimizer)
         self.hyper = es.ESHyper(jnp.float32(e.sigma), jnp.float32(e.learning_rate))
-        start = (policy.default_table(cfg.table) if cfg.train.init == "default"
-                 else policy.zeros(cfg.table))
+        start = start_table(cfg)
         self.x0, self.unravel = ravel_pytree(start)
         self.scale, self.lower, self.upper = (ravel_pytree(t)[0]
                                               for t in parameter_bounds(cfg))
@@ -560,8 +570,11 @@ def finish(run: RunResult, out: str | os.PathLike, seed: int, figure: bool = Tru
     trainer, cfg = run.trainer, run.cfg
     learned = run.learned
     export.save(out / "params.npz", cfg, trainer.env.robot, learned)
-    tables = {"none": policy.zeros(cfg.table), "default": policy.default_table(cfg.table),
-              "learned": learned}
+    tables = {"none": policy.zeros(cfg.table), "default": policy.default_table(cfg.table)}
+    start = {"default": "default", "zeros": "none"}.get(cfg.train.init, "start")
+    if start == "start":                       # an export's table: scored as well
+        tables["start"] = start_table(cfg)
+    tables["learned"] = learned
     grid = region_grid(cfg, trainer.env)
     batch = jax.tree.map(lambda *x: jnp.stack(x), *tables.values())
     t0 = time.perf_counter()
@@ -570,7 +583,6 @@ def finish(run: RunResult, out: str | os.PathLike, seed: int, figure: bool = Tru
                                                       trainer.evaluate)))
     region_s = time.perf_counter() - t0
     rows = run.rows
-    start = "default" if cfg.train.init == "default" else "none"
     grid_fitness = {k: float(np.mean(r.fitness)) for k, r in regions.items()}
     summary = {
         "episodes": len(rows),

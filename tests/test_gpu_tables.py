@@ -126,3 +126,18 @@ def test_a_finished_walking_run_goes_on_to_forward_episodes(tmp_path):
     _, stdout = _run(tmp_path, 571)
     assert "gpu_forward: finished at episode 360 before this call, not started" in stdout
     assert len(_calls(tmp_path, "gpu_forward")) == 1
+
+
+def test_the_fine_tune_runs_only_when_asked_and_starts_from_the_merged_table(tmp_path):
+    _, stdout = _run(tmp_path, 570)
+    assert "gpu_forward_tune: not asked for (0 episodes)" in stdout
+    assert not (tmp_path / "runs" / "gpu_forward_tune").exists()
+    _, stdout = _run(tmp_path, 571, TUNE_EPISODES="100", STAND_EPISODES="0",
+                     SEED1_EPISODES="0")
+    [tune] = _calls(tmp_path, "gpu_forward_tune")
+    assert tune[tune.index("--episodes") + 1] == "100" and "--resume" not in tune
+    for flag in ("env.walk=forward", "train.init=assets/tables/merged.npz", "es.sigma=0.1",
+                 "es.learning_rate=0.02"):
+        assert flag in tune
+    assert "gpu_stand_base: not asked for" in stdout and "gpu_forward_s1: not asked for" in stdout
+    assert (tmp_path / "experiments" / "gpu_runs" / "gpu_forward_tune" / "summary.json").is_file()

@@ -3,6 +3,7 @@ bad input, the final evaluation and summary. One tiny config, one compile for th
 
 import json
 import zipfile
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -23,6 +24,10 @@ TINY = ["env.walk=stop", 'es.learn=["ankle","hip","step"]',
         "es.candidates=2", "es.trials=4", "env.trial_s=0.5", "push.time_s=0.1",
         "train.episodes=4", "train.checkpoint_every=2", "train.region_magnitudes=1",
         "train.region_max_ns=0.6", "es.impulse_min_ns=0.5", "es.impulse_max_ns=3.0"]
+
+
+# A `gpu`-table export (the large table): its cells do not fit the quick preset's.
+MERGED = Path(__file__).resolve().parent.parent / "assets" / "tables" / "merged.npz"
 
 
 @pytest.fixture(scope="module")
@@ -203,6 +208,28 @@ def test_finish_writes_params_figure_and_summary(full_run, tmp_path_factory):
         np.testing.assert_array_equal(ex.table[name], np.asarray(getattr(best, name)))
 
 
+def test_training_can_start_from_an_exported_table(full_run, trainer, tiny_cfg, robot,
+                                                   tmp_path):
+    """train.init=PATH.npz starts from that export's table (the robot's, to train on), and
+    `finish` scores it as `start`: fitness_first is its fitness on the region grid."""
+    _, run = full_run
+    last = trainer.table(run.state)                 # moved from the default (test above)
+    path = export.save(tmp_path / "robot.npz", tiny_cfg, robot, last)
+    cfg = train.preset_config("quick", TINY + [f"train.init={path}"])
+    tr = train.Trainer(cfg, robot)
+    flat = np.asarray(ravel_pytree(last)[0])
+    np.testing.assert_array_equal(np.asarray(tr.x0), flat)
+    np.testing.assert_array_equal(np.asarray(tr.init().mean), flat)   # inside its bounds
+    assert not np.array_equal(flat, np.asarray(trainer.x0))           # not the default
+    out = tmp_path / "finish"
+    out.mkdir()
+    summary = train.finish(run._replace(cfg=cfg), out, seed=3, figure=False)
+    assert set(summary["area_ns2"]) == {"none", "default", "start", "learned"}
+    grid = summary["fitness_grid"]
+    assert summary["fitness_first"] == grid["start"] != grid["default"]
+    assert run.trainer.compilations() == 3
+
+
 def test_trainer_evaluate_runs_tables_by_pushes_in_the_episode_program(full_run, trainer):
     _, run = full_run
     spec = trainer.cfg.table
@@ -239,6 +266,11 @@ def test_trainer_evaluate_runs_tables_by_pushes_in_the_episode_program(full_run,
     (["--set", "es.algorithm=openes", "--set", "es.candidates=15", "--set", "es.trials=30"],
      "even for openes"),
     (["--out", "/proc/forbidden/run"], "--out /proc/forbidden/run: cannot write"),
+    (["--set", "train.init=start"], "train.init must be default, zeros or a table export"),
+    (["--set", "train.init=/nowhere/robot.npz"], "train.init=/nowhere/robot.npz: "
+                                                 "/nowhere/robot.npz: no such file"),
+    (["--set", f"train.init={MERGED}"], "its table has cells (3, 3, 2, 4, 2, 2), this "
+                                        "config's (1, 1, 1, 1, 1, 1)"),
 ])
 def test_cli_bad_input_exits_2_with_one_line(argv, message, capsys):
     import importlib.util
