@@ -377,13 +377,14 @@ class Config:
         if self.es.hold_off and self.train.init == "zeros":
             raise ConfigError("es.hold_off=true with train.init=zeros leaves nothing to learn "
                               "(every entry of the zero table is off)")
-        if self.train.init not in ("default", "zeros"):
-            init_table_spec(self.train.init, self.table)
         return self
 
 
 def init_table_spec(path: str, table: TableSpec) -> TableSpec:
-    """Check that `path` (train.init) is a table export whose bins are `table`'s."""
+    """Check that `path` (train.init) is a table export whose bins are `table`'s.
+
+    Not part of `Config.validate`: an export's config names the file it started from, and
+    the export must load where that file is not (the robot, another checkout)."""
     from pushrec_jax import export
 
     try:

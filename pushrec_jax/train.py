@@ -73,17 +73,25 @@ def preset_config(name: str, overrides: list[str] = (), base: Config | None = No
     if name not in PRESETS:
         raise ConfigError(f"unknown preset {name!r} (choose from {', '.join(PRESETS)})")
     cfg = config_lib.apply_overrides(base or Config(), PRESETS[name])
-    return config_lib.apply_overrides(cfg, list(overrides)).validate()
+    cfg = config_lib.apply_overrides(cfg, list(overrides)).validate()
+    check_init(cfg)
+    return cfg
+
+
+def check_init(cfg: Config) -> None:
+    """A `train.init` export must exist and fit `cfg.table` (one line, before any compile)."""
+    if cfg.train.init not in ("default", "zeros"):
+        config_lib.init_table_spec(cfg.train.init, cfg.table)
 
 
 def start_table(cfg: Config) -> policy.TableParams:
     """The table training starts from (`train.init`): the hand-tuned one, zeros, or an
-    export's table (its bins checked against `cfg.table` by `Config.validate`)."""
+    export's table (`check_init`: it exists and its bins are `cfg.table`'s)."""
     if cfg.train.init == "default":
         return policy.default_table(cfg.table)
     if cfg.train.init == "zeros":
         return policy.zeros(cfg.table)
-    config_lib.init_table_spec(cfg.train.init, cfg.table)
+    check_init(cfg)
     return export.table_params(export.load(cfg.train.init))
 
 

@@ -227,6 +227,12 @@ def test_training_can_start_from_an_exported_table(full_run, trainer, tiny_cfg, 
     assert set(summary["area_ns2"]) == {"none", "default", "start", "learned"}
     grid = summary["fitness_grid"]
     assert summary["fitness_first"] == grid["start"] != grid["default"]
+    # Its export names the start, and still loads (with its config) once that file is gone.
+    path.unlink()
+    ex = export.load(out / "params.npz", robot)
+    assert config_lib.from_dict(config_lib.Config, ex.config).validate().train.init == str(path)
+    with pytest.raises(ConfigError, match="no such file"):
+        train.check_init(cfg)
     assert run.trainer.compilations() == 3
 
 
