@@ -3,6 +3,7 @@
     python experiments/evaluate_mujoco.py runs/quick/params.npz --json
     python experiments/evaluate_mujoco.py runs/gpu/params.npz --walk forward --phases 4 --json
     python experiments/evaluate_mujoco.py runs/ppo_quick/params.npz --json     # an MLP
+    python experiments/evaluate_mujoco.py assets/tables/merged.npz --walk stop --trial-s 4 --json
 
 The same push trials as training, twice: in MJX at the training time step (the high level
 in JAX), and in MuJoCo C (`mujoco.mj_step`) at a finer step (`--dt`, default 0.0005 s) with
@@ -16,6 +17,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import sys
 import time
 
@@ -35,6 +37,8 @@ def parse(argv):
     p.add_argument("--max-ns", type=float, default=3.0)
     p.add_argument("--magnitudes", type=int, default=15)
     p.add_argument("--phases", type=int, default=4, help="walk phases when walking")
+    p.add_argument("--trial-s", type=float, default=None,
+                   help="trial length, s (default: the export's env.trial_s, the paper's 2)")
     p.add_argument("--json", action="store_true")
     args = p.parse_args(argv)
     try:
@@ -42,6 +46,12 @@ def parse(argv):
         cfg = config_lib.from_dict(config_lib.Config, ex.config)
         if args.walk:
             cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, walk=args.walk))
+        if args.trial_s is not None:
+            if not math.isfinite(args.trial_s) or args.trial_s <= cfg.push.time_s:
+                raise ConfigError(f"--trial-s must be a finite time past the push at "
+                                  f"{cfg.push.time_s} s, got {args.trial_s}")
+            cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env,
+                                                                   trial_s=args.trial_s))
         # Both engines run the model as written: the comparison is of engines, not of draws
         # (a table trained with randomize.enabled is still evaluated nominally here).
         cfg = dataclasses.replace(cfg, randomize=dataclasses.replace(cfg.randomize,
@@ -87,6 +97,7 @@ def main(argv=None) -> int:
         "walk": cfg.env.walk,
         "dt_mjx_s": cfg.sim.dt_s,
         "dt_mujoco_s": args.dt,
+        "trial_s": cfg.env.trial_s,
         "area_ns2_mjx": round(a_mjx, 4),
         "area_ns2_mujoco": round(a_mj, 4),
         "retained": round(a_mj / a_mjx, 4) if a_mjx > 0 else None,
