@@ -46,10 +46,7 @@ def parse(argv):
         cfg = config_lib.from_dict(config_lib.Config, ex.config)
         if args.walk:
             cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, walk=args.walk))
-        if args.trial_s is not None:
-            if not math.isfinite(args.trial_s) or args.trial_s <= cfg.push.time_s:
-                raise ConfigError(f"--trial-s must be a finite time past the push at "
-                                  f"{cfg.push.time_s} s, got {args.trial_s}")
+        if args.trial_s is not None:   # cfg.validate() refuses one that ends before the push
             cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env,
                                                                    trial_s=args.trial_s))
         # Both engines run the model as written: the comparison is of engines, not of draws

@@ -124,8 +124,10 @@ def run_recovery(args, cfg, impulse):
     from pushrec_jax import trial
 
     table, spec = load_table(args.recovery, cfg.table)
+    # The config's push is this demo's (none: at 0 s, of 0 N s), inside its --seconds.
     cfg = dataclasses.replace(cfg, table=spec, env=dataclasses.replace(
-        cfg.env, walk=args.walk, trial_s=args.seconds))
+        cfg.env, walk=args.walk, trial_s=args.seconds), push=dataclasses.replace(
+        cfg.push, time_s=args.push_time_s if args.impulse_ns > 0 else 0.0))
     from pushrec_jax import evaluate
 
     deadband = evaluate.mlp_deadband(args.recovery)   # an MLP export: as it was trained

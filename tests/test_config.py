@@ -35,6 +35,16 @@ def test_control_period_must_be_whole_physics_steps():
         config_lib.apply_overrides(Config(), ["sim.dt_s=-0.002"]).validate()
 
 
+@pytest.mark.parametrize("sets", [["env.trial_s=0.3"], ["env.trial_s=0.5"],
+                                  ["push.time_s=2.0"], ["push.time_s=1.9995"]])
+def test_the_push_must_fall_inside_the_trial(sets):
+    """The push lands on a physics step before the trial's end (2 s, dt 0.002: 1,000
+    steps); 1.9995 s rounds onto step 1,000, past the last."""
+    with pytest.raises(ConfigError, match=r"push.time_s=.* must fall inside the trial"):
+        config_lib.apply_overrides(Config(), sets).validate()
+    assert config_lib.apply_overrides(Config(), ["push.time_s=1.998"]).validate()
+
+
 def test_sixty_hz_robot_rate():
     """The robot's 60 Hz needs a physics step that divides 1/60 s, e.g. 1/600 s."""
     cfg = config_lib.apply_overrides(Config(), ["sim.control_hz=60", f"sim.dt_s={1 / 600}"])

@@ -61,7 +61,8 @@ def test_bad_input_exits_2(tmp_path):
     assert out.returncode == 2 and "bad.npz" in out.stderr
     assert out.stderr.strip().count("\n") == 0
     good = Path(__file__).resolve().parent.parent / "assets" / "tables" / "merged.npz"
-    for value in ("0.1", "nan"):
+    for value, message in (("0.1", "push.time_s=0.5 s must fall inside the trial"),
+                           ("nan", "trial_s must be a positive number")):
         out = _run(str(good), "--trial-s", value)
-        assert out.returncode == 2 and "--trial-s must be a finite time past the push" \
-            in out.stderr and out.stderr.strip().count("\n") == 0, out.stderr
+        assert out.returncode == 2 and message in out.stderr \
+            and out.stderr.strip().count("\n") == 0, out.stderr

@@ -272,6 +272,8 @@ def test_trainer_evaluate_runs_tables_by_pushes_in_the_episode_program(full_run,
     (["--set", "es.algorithm=openes", "--set", "es.candidates=15", "--set", "es.trials=30"],
      "even for openes"),
     (["--out", "/proc/forbidden/run"], "--out /proc/forbidden/run: cannot write"),
+    (["--set", "env.trial_s=0.3"], "push.time_s=0.5 s must fall inside the trial "
+                                   "(env.trial_s=0.3 s)"),
     (["--set", "train.init=start"], "train.init must be default, zeros or a table export"),
     (["--set", "train.init=/nowhere/robot.npz"], "train.init=/nowhere/robot.npz: "
                                                  "/nowhere/robot.npz: no such file"),
