@@ -3,11 +3,15 @@
     python experiments/stability_region.py --recovery none --json
     python experiments/stability_region.py --params runs/quick/params.npz --walk forward --json
     python experiments/stability_region.py --recovery default --figure region.png
+    python experiments/stability_region.py --params X.npz --against none,default --figure f.png
 
 Each grid point (direction x magnitude, and walk phase when walking) is one push trial in MJX;
 `max_impulse_ns` is the largest magnitude below the first fall along each direction (with
 several phases, the smallest over them), `area_ns2` the area of that polygon in the (J_x, J_y)
 plane in N^2 s^2 (with several phases, their mean; per phase in `area_ns2_by_phase`).
+`--against none,default` scores those tables beside it in the same batch, under the same
+config and table bins (the paper's Fig. 3: learned against no recovery and hand-tuned), into
+`against` and the figure.
 """
 
 from __future__ import annotations
@@ -36,9 +40,16 @@ def parse(argv):
     p.add_argument("--phases", type=int, default=4, help="walk phases when walking")
     p.add_argument("--set", action="append", default=[], metavar="a.b=value")
     p.add_argument("--figure", default=None, metavar="PATH.png")
+    p.add_argument("--against", default="", metavar="none,default",
+                   help="reference tables scored beside it (none, default)")
     p.add_argument("--json", action="store_true")
     args = p.parse_args(argv)
     try:
+        args.against = [a for a in args.against.split(",") if a]
+        for a in args.against:
+            if a not in ("none", "default") or args.against.count(a) > 1:
+                raise ConfigError(f"--against takes none and/or default once each, got "
+                                  f"{','.join(args.against)!r}")
         cfg = config_lib.Config()
         table_name = args.params or args.recovery or "default"
         if args.params:
@@ -69,12 +80,17 @@ def main(argv=None) -> int:
 
     t0 = time.perf_counter()
     env = env_lib.PushRecoveryEnv(cfg)
-    table, _ = evaluate.named_table(table_name, cfg.table, env.robot)
+    names = [table_name] + [a for a in args.against if a != table_name]
+    tables = [evaluate.named_table(n, cfg.table, env.robot)[0] for n in names]
     grid = train.region_grid(cfg, env)
-    region = trial.stability_region(env, jax.tree.map(lambda x: x[None], table), grid)[0]
+    regions = trial.stability_region(env, jax.tree.map(lambda *x: jax.numpy.stack(x), *tables),
+                                     grid)
+    region = regions[0]
     label = "learned" if args.params else table_name
     if args.figure:
-        evaluate.plot_regions({label: region}, args.figure,
+        shown = {n: r for n, r in zip(names[1:], regions[1:])}
+        shown[label] = region
+        evaluate.plot_regions(shown, args.figure,
                               title=f"Stability region ({cfg.env.walk}): {label}")
     report = {
         "table": table_name,
@@ -88,6 +104,11 @@ def main(argv=None) -> int:
         "wall_s": round(time.perf_counter() - t0, 2),
         "backend": jax.default_backend(),
     }
+    if len(names) > 1:
+        report["against"] = {n: {"area_ns2": round(float(r.area_ns2.mean()), 4),
+                                 "max_impulse_ns": [round(float(x), 3)
+                                                    for x in r.max_impulse_ns.min(axis=0)]}
+                             for n, r in zip(names[1:], regions[1:])}
     if args.figure:
         report["figure"] = args.figure
     if args.json:

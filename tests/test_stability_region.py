@@ -1,0 +1,25 @@
+"""experiments/stability_region.py: bad input gets one line and exit code 2 before any
+compile (the script imports JAX only after its arguments pass)."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+SCRIPT = Path(__file__).resolve().parent.parent / "experiments" / "stability_region.py"
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--against", "hand"], "--against takes none and/or default once each, got 'hand'"),
+    (["--against", "none,none"], "got 'none,none'"),
+    (["--set", "env.trial_s=0.4"], "push.time_s=0.5 s must fall inside the trial"),
+    (["--figure", "/nowhere/f.png"], "--figure /nowhere/f.png: no such folder"),
+    (["--params", "/nowhere/t.npz"], "/nowhere/t.npz"),
+])
+def test_bad_input_exits_2_with_one_line(args, words):
+    r = subprocess.run([sys.executable, str(SCRIPT), *args], capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 2, r.stderr
+    err = r.stderr.strip()
+    assert err.startswith("stability_region: ") and words in err and "\n" not in err, err
