@@ -376,10 +376,8 @@ class Config:
             getattr(self, f.name).validate()
         # The push must land on a physics step of the trial, not at its end or past it
         # (every trial pushes: ES trials at es.impulse_*, regions at their grid).
-        dt = self.sim.dt_s
-        n_steps = round(self.env.trial_s * self.sim.control_hz) * round(
-            1.0 / (self.sim.control_hz * dt))
-        if not round(self.push.time_s / dt) < n_steps:
+        n_steps = round(self.env.trial_s * self.sim.control_hz) * self.sim.substeps
+        if not round(self.push.time_s / self.sim.dt_s) < n_steps:
             raise ConfigError(f"push.time_s={self.push.time_s:g} s must fall inside the trial "
                               f"(env.trial_s={self.env.trial_s:g} s)")
         if self.es.hold_off and self.train.init == "zeros":
