@@ -11,6 +11,8 @@
 #   T=570 TUNE_EPISODES=100 STAND_EPISODES=80 SEED1_EPISODES=0 bash experiments/gpu_tables.sh
 #       # only the fine-tune: assets/tables/merged.npz trained on walking pushes at a
 #       # smaller step (train.init, session 17)
+#   T=570 STAND_TUNE_EPISODES=150 STAND_EPISODES=80 SEED1_EPISODES=0 bash experiments/gpu_tables.sh
+#       # the robot's table's STOP cells trained on standing pushes (es.learn_ws, session 20)
 #
 # Each run goes on from where the repo's experiments/gpu_runs/<name>/ left it (the
 # checkpoint, config and metrics of the last device call that got a machine), or from
@@ -94,6 +96,13 @@ take_on gpu_forward_tune "${TUNE_EPISODES:-0}" --set env.walk=forward \
     --set train.checkpoint_every=5 --set train.init=assets/tables/merged.npz \
     --set es.sigma=0.1 --set es.learning_rate=0.02
 take_on gpu_stand_base "${STAND_EPISODES:-100}"
+# The robot's table (assets/tables/merged_tune.npz) trained on standing pushes in its STOP
+# cells only (es.learn_ws): its walking cells, and so its walking region, stay as they are,
+# and the standing cells learn with the walking cells a capture step hands over to
+# (session 20). Not asked for unless STAND_TUNE_EPISODES is set.
+take_on gpu_stand_tune "${STAND_TUNE_EPISODES:-0}" --set train.checkpoint_every=5 \
+    --set train.init=assets/tables/merged_tune.npz --set 'es.learn_ws=["STOP"]' \
+    --set es.sigma=0.1 --set es.learning_rate=0.02
 # A second walking seed (session 15): how wide the spread of 300-episode walking runs is
 # (session 9's reached 1.50x the bare walk, session 14's gpu_forward 1.44x).
 take_on gpu_forward_s1 "${SEED1_EPISODES:-300}" --set env.walk=forward \

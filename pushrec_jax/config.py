@@ -125,6 +125,10 @@ class WalkConfig:
                 raise ConfigError(f"walk.{n} must be finite with lo <= 0 <= hi, got {(lo, hi)}")
 
 
+# The walk states WS (paper §III.A), in the order of the table's WS axis (walk.py).
+WS_NAMES = ("STOP", "DS1", "SS", "DS2")
+
+
 @dataclasses.dataclass(frozen=True)
 class TableSpec:
     """The high-level table's discretisation of Ŝ (paper eq. 14): its shape, so static.
@@ -275,6 +279,10 @@ class ESConfig:
     # leaves off (saturation 0): the optimiser tunes the strategies the start uses and
     # never switches on a new one (docs/TRAINING.md, the quick preset).
     hold_off: bool = False
+    # The walk states WS whose table cells the optimiser changes; the cells of the others
+    # keep their starting values. ["STOP"] tunes a table's standing cells and leaves its
+    # walking cells (and so its walking region) as they were: needs table.use_ws.
+    learn_ws: tuple[str, ...] = WS_NAMES
 
     @property
     def pushes(self) -> int:
@@ -304,6 +312,10 @@ class ESConfig:
                               f"{list(known)}, got {list(self.learn)!r}")
         if not isinstance(self.hold_off, bool):
             raise ConfigError(f"es.hold_off must be true or false, got {self.hold_off!r}")
+        if not self.learn_ws or any(w not in WS_NAMES for w in self.learn_ws) \
+                or len(set(self.learn_ws)) != len(self.learn_ws):
+            raise ConfigError(f"es.learn_ws must be a non-empty list of distinct walk states "
+                              f"from {list(WS_NAMES)}, got {list(self.learn_ws)!r}")
         if not isinstance(self.visited_only, bool):
             raise ConfigError(f"es.visited_only must be true or false, got "
                               f"{self.visited_only!r}")
@@ -380,6 +392,9 @@ class Config:
         if not round(self.push.time_s / self.sim.dt_s) < n_steps:
             raise ConfigError(f"push.time_s={self.push.time_s:g} s must fall inside the trial "
                               f"(env.trial_s={self.env.trial_s:g} s)")
+        if set(self.es.learn_ws) != set(WS_NAMES) and not self.table.use_ws:
+            raise ConfigError(f"es.learn_ws={list(self.es.learn_ws)} needs a table with a "
+                              f"walk-state axis (table.use_ws=true, the large table)")
         if self.es.hold_off and self.train.init == "zeros":
             raise ConfigError("es.hold_off=true with train.init=zeros leaves nothing to learn "
                               "(every entry of the zero table is off)")

@@ -146,19 +146,14 @@ class Trainer:
         self.x0, self.unravel = ravel_pytree(start)
         self.scale, self.lower, self.upper = (ravel_pytree(t)[0]
                                               for t in parameter_bounds(cfg))
-        # Controllers left out of es.learn are held at their start: lower = upper = x0.
-        held = np.zeros(policy.shape(cfg.table), bool)
-        for i, c in enumerate(policy.CONTROLLERS):
-            if c not in e.learn:
-                held[..., i, :, :] = True
-        if e.hold_off:     # the inputs the start leaves off stay off
-            held |= np.asarray(start.saturation) == 0
-        held = ravel_pytree(policy.TableParams(*(jnp.asarray(held),) * 4))[0]
+        # Entries held at their start (`held_entries`): lower = upper = x0.
+        held = jnp.asarray(held_entries(cfg, start))
+        held = ravel_pytree(policy.TableParams(*(held,) * 4))[0]
         self.lower = jnp.where(held, self.x0, self.lower)
         self.upper = jnp.where(held, self.x0, self.upper)
         if not np.any(np.asarray(self.lower) < np.asarray(self.upper)):
-            raise ConfigError(f"es.learn={list(e.learn)} with es.hold_off={e.hold_off} "
-                              f"leaves no table entry to learn")
+            raise ConfigError(f"es.learn={list(e.learn)}, es.learn_ws={list(e.learn_ws)} "
+                              f"with es.hold_off={e.hold_off} leaves no table entry to learn")
         self.env = PushRecoveryEnv(cfg, robot)     # after the checks: it compiles a tick
         # One episode is three programs. The trials run on the whole mesh; the optimiser's
         # maths (ask, tell) run on one device in programs that do not depend on the mesh,
@@ -563,6 +558,24 @@ def sweep(trainer: Trainer, sigmas, learning_rates, episodes: int, seed: int = 0
 def sweep_tables(trainer: Trainer, result: SweepResult) -> policy.TableParams:
     """The K learned tables of a sweep, stacked (leading axis K)."""
     return jax.vmap(trainer.table)(result.state)
+
+
+def held_entries(cfg: Config, start: policy.TableParams) -> np.ndarray:
+    """(table shape) bool: the entries the optimiser leaves at their start. Those of the
+    controllers left out of es.learn, of the cells whose walk state is left out of
+    es.learn_ws, and with es.hold_off the inputs the start leaves off (saturation 0); a
+    held entry's four numbers (deadband, gain, punch, saturation) are all held."""
+    e = cfg.es
+    held = np.zeros(policy.shape(cfg.table), bool)
+    for i, c in enumerate(policy.CONTROLLERS):
+        if c not in e.learn:
+            held[..., i, :, :] = True
+    for i, w in enumerate(config_lib.WS_NAMES):
+        if w not in e.learn_ws:       # cells are (imu, gyro, foot, ws, ps_hip, ps_step)
+            held[:, :, :, i] = True
+    if e.hold_off:
+        held |= np.asarray(start.saturation) == 0
+    return held
 
 
 def region_grid(cfg: Config, env: PushRecoveryEnv) -> trial.Grid:

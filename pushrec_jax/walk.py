@@ -32,12 +32,11 @@ import numpy as np
 
 from pushrec_jax import kinematics as kin
 from pushrec_jax import lipm
-from pushrec_jax.config import WalkConfig
+from pushrec_jax.config import WS_NAMES, WalkConfig  # noqa: F401  (WS_NAMES: walk.WS_NAMES)
 from pushrec_jax.robot import LegGeometry, RobotSpec
 from pushrec_jax.sensors import Observation
 
-STOP, DS1, SS, DS2 = 0, 1, 2, 3
-WS_NAMES = ("STOP", "DS1", "SS", "DS2")
+STOP, DS1, SS, DS2 = 0, 1, 2, 3     # indices into WS_NAMES (config.py)
 LEFT, RIGHT = 0, 1
 
 

@@ -141,3 +141,18 @@ def test_the_fine_tune_runs_only_when_asked_and_starts_from_the_merged_table(tmp
         assert flag in tune
     assert "gpu_stand_base: not asked for" in stdout and "gpu_forward_s1: not asked for" in stdout
     assert (tmp_path / "experiments" / "gpu_runs" / "gpu_forward_tune" / "summary.json").is_file()
+
+
+def test_the_standing_tune_runs_only_when_asked_and_learns_only_the_stop_cells(tmp_path):
+    _, stdout = _run(tmp_path, 570)
+    assert "gpu_stand_tune: not asked for (0 episodes)" in stdout
+    assert not (tmp_path / "runs" / "gpu_stand_tune").exists()
+    _, stdout = _run(tmp_path, 571, STAND_TUNE_EPISODES="150", STAND_EPISODES="0",
+                     SEED1_EPISODES="0")
+    [tune] = _calls(tmp_path, "gpu_stand_tune")
+    assert tune[tune.index("--episodes") + 1] == "150" and "--resume" not in tune
+    for flag in ("train.init=assets/tables/merged_tune.npz", 'es.learn_ws=["STOP"]',
+                 "es.sigma=0.1", "es.learning_rate=0.02"):
+        assert flag in tune
+    assert "env.walk=forward" not in tune               # standing pushes
+    assert (tmp_path / "experiments" / "gpu_runs" / "gpu_stand_tune" / "summary.json").is_file()

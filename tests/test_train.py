@@ -336,12 +336,32 @@ def test_hold_off_keeps_the_inputs_the_start_leaves_off():
                                                            'es.learn=["hip"]']))
 
 
+def test_es_learn_ws_holds_the_cells_of_the_other_walk_states():
+    """es.learn_ws=[STOP] (large table): every entry of the DS1, SS and DS2 cells is held,
+    none of the STOP cells; with es.hold_off the STOP cells' unused inputs are held too."""
+    cfg = train.preset_config("gpu", ['es.learn_ws=["STOP"]'])
+    start = policy.default_table(cfg.table)
+    held = train.held_entries(cfg, start)
+    assert held.shape == policy.shape(cfg.table) and held.shape[3] == 4   # WS is axis 3
+    assert held[:, :, :, 1:].all() and not held[:, :, :, 0].any()
+    both = train.held_entries(config_lib.apply_overrides(cfg, ["es.hold_off=true"]), start)
+    off = np.asarray(start.saturation) == 0
+    np.testing.assert_array_equal(both[:, :, :, 0], off[:, :, :, 0])
+    assert both[:, :, :, 1:].all()
+    every = train.held_entries(train.preset_config("gpu"), start)
+    assert not every.any()
+    with pytest.raises(ConfigError, match="es.learn_ws"):
+        train.preset_config("gpu", ['es.learn_ws=["STOP","WALK"]'])
+    with pytest.raises(ConfigError, match="walk-state axis"):
+        train.preset_config("quick", ['es.learn_ws=["STOP"]'])
+
+
 def test_a_checkpoint_from_before_a_new_config_field_still_resumes():
     """`checkpoint.same_run` reads both configs as this code does: a field added since (here
-    es.visited_only, es.hold_off) counts at its default, which is what the older code did."""
+    es.visited_only, es.hold_off, es.learn_ws) counts at its default, which is what the older code did."""
     cfg = train.preset_config("quick", TINY)
     old = json.loads(config_lib.to_json(cfg))
-    del old["es"]["visited_only"], old["es"]["hold_off"]
+    del old["es"]["visited_only"], old["es"]["hold_off"], old["es"]["learn_ws"]
     assert checkpoint.same_run(json.dumps(old), config_lib.to_json(cfg))
     changed = train.preset_config("quick", TINY + ["es.visited_only=true"])
     assert not checkpoint.same_run(json.dumps(old), config_lib.to_json(changed))
