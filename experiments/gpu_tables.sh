@@ -11,7 +11,7 @@
 #   T=570 TUNE_EPISODES=100 STAND_EPISODES=80 SEED1_EPISODES=0 bash experiments/gpu_tables.sh
 #       # only the fine-tune: assets/tables/merged.npz trained on walking pushes at a
 #       # smaller step (train.init, session 17)
-#   T=570 STAND_TUNE_EPISODES=150 STAND_EPISODES=80 SEED1_EPISODES=0 bash experiments/gpu_tables.sh
+#   T=570 STAND_TUNE_EPISODES=200 STAND_EPISODES=80 SEED1_EPISODES=0 bash experiments/gpu_tables.sh
 #       # the robot's table's STOP cells trained on standing pushes (es.learn_ws, session 20)
 #
 # Each run goes on from where the repo's experiments/gpu_runs/<name>/ left it (the
