@@ -4,12 +4,18 @@
     python experiments/evaluate_mujoco.py runs/gpu/params.npz --walk forward --phases 4 --json
     python experiments/evaluate_mujoco.py runs/ppo_quick/params.npz --json     # an MLP
     python experiments/evaluate_mujoco.py assets/tables/merged.npz --walk stop --trial-s 4 --json
+    python experiments/evaluate_mujoco.py none --walk forward --json      # the bare walk
 
 The same push trials as training, twice: in MJX at the training time step (the high level
 in JAX), and in MuJoCo C (`mujoco.mj_step`) at a finer step (`--dt`, default 0.0005 s) with
 the high level run by the NumPy runtime the robot uses (`pushrec_jax.runtime`). Prints
 `area_ns2_mjx`, `area_ns2_mujoco` and `retained` (their ratio), and the largest impulse per
 direction in each engine. Both engines use the nominal model (no domain randomisation).
+
+`none` (the bare walk, a table of zeros) and `default` (the hand-tuned `policy.default_table`)
+in place of a path score the references under the default config, as
+`stability_region.py --recovery none|default` does: the denominator of "N x the bare walk"
+in the reference engine.
 """
 
 from __future__ import annotations
@@ -18,7 +24,11 @@ import argparse
 import dataclasses
 import json
 import sys
+import tempfile
 import time
+from pathlib import Path
+
+REFERENCES = ("none", "default")
 
 
 def parse(argv):
@@ -28,7 +38,8 @@ def parse(argv):
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("params", metavar="PATH.npz",
-                   help="a table exported by train_es.py or an MLP by train_ppo.py")
+                   help="a table exported by train_es.py or an MLP by train_ppo.py; or none "
+                        "or default, the references under the default config")
     p.add_argument("--walk", choices=("stop", "inplace", "forward"), default=None,
                    help="default: the walk the table was trained on")
     p.add_argument("--dt", type=float, default=0.0005, help="MuJoCo C time step, s")
@@ -41,8 +52,11 @@ def parse(argv):
     p.add_argument("--json", action="store_true")
     args = p.parse_args(argv)
     try:
-        ex = export.load(args.params)
-        cfg = config_lib.from_dict(config_lib.Config, ex.config)
+        if args.params in REFERENCES:   # as stability_region.py --recovery none|default
+            ex, cfg = None, config_lib.Config()
+        else:
+            ex = export.load(args.params)
+            cfg = config_lib.from_dict(config_lib.Config, ex.config)
         if args.walk:
             cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, walk=args.walk))
         if args.trial_s is not None:   # cfg.validate() refuses one that ends before the push
@@ -64,6 +78,16 @@ def parse(argv):
     return args, ex, cfg, fine
 
 
+def reference_controller(cfg, robot, table):
+    """The robot runtime for a reference table (`none`, `default`), through the same export
+    file a trained table would come in."""
+    from pushrec_jax import export, runtime
+
+    with tempfile.TemporaryDirectory() as d:
+        path = export.save(Path(d) / "reference.npz", cfg, robot, table)
+        return runtime.Controller.load(path, robot)
+
+
 def main(argv=None) -> int:
     args, _, cfg, fine = parse(sys.argv[1:] if argv is None else argv)
     from pushrec_jax.jaxsetup import enable_compilation_cache
@@ -83,7 +107,8 @@ def main(argv=None) -> int:
     mjx_region = trial.stability_region(env, jax.tree.map(lambda x: x[None], pol), grid)[0]
     t_mjx = time.perf_counter() - t0
     robot = robot_lib.load(dt_s=args.dt)
-    ctl = runtime.Controller.load(args.params, robot)
+    ctl = reference_controller(cfg, robot, pol) if args.params in REFERENCES \
+        else runtime.Controller.load(args.params, robot)
     t1 = time.perf_counter()
     mj_region = evaluate.mujoco_region(fine, ctl, grid, robot)
     t_mj = time.perf_counter() - t1

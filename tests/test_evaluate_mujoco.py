@@ -18,12 +18,15 @@ def _run(*args):
 
 
 def test_tiny_grid_in_both_engines(robot, tmp_path):
+    """An export of the hand-tuned table under the default config, and the name `default`,
+    which scores the same table there: one set of programs for both runs."""
     cfg = config_lib.Config()
     path = export.save(tmp_path / "params.npz", cfg, robot, policy.default_table(cfg.table))
     # 4 directions x (0.4, 4.0 N s): the first is survived everywhere, the second nowhere.
-    out = _run(str(path), "--directions", "4", "--magnitudes", "1", "--max-ns", "0.4", "--json")
+    out = _run("default", "--directions", "4", "--magnitudes", "1", "--max-ns", "0.4", "--json")
     assert out.returncode == 0, out.stderr[-2000:]
     small = json.loads(out.stdout)
+    assert small["params"] == "default" and small["walk"] == "stop"
     assert small["max_impulse_ns_mjx"] == [0.4] * 4 == small["max_impulse_ns_mujoco"]
     assert small["retained"] == 1.0 and small["dt_mujoco_s"] == 0.0005
     out = _run(str(path), "--directions", "4", "--magnitudes", "1", "--max-ns", "4.0", "--json")
@@ -66,3 +69,25 @@ def test_bad_input_exits_2(tmp_path):
         out = _run(str(good), "--trial-s", value)
         assert out.returncode == 2 and message in out.stderr \
             and out.stderr.strip().count("\n") == 0, out.stderr
+
+
+def test_references_reach_the_runtime_as_their_tables(robot):
+    """`none` and `default` in place of a path: the runtime the MuJoCo C half drives holds
+    the zero table and the hand-tuned one, under the default config (no MJX)."""
+    import importlib.util
+
+    import numpy as np
+
+    spec = importlib.util.spec_from_file_location("evaluate_mujoco", SCRIPT)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    args, ex, cfg, fine = mod.parse(["none", "--walk", "forward"])
+    assert ex is None and cfg.env.walk == "forward" and fine.sim.dt_s == 0.0005
+    assert config_lib.to_dict(cfg.table) == config_lib.to_dict(config_lib.Config().table)
+    for name, table in (("none", policy.zeros(cfg.table)),
+                        ("default", policy.default_table(cfg.table))):
+        ctl = mod.reference_controller(cfg, robot, table)
+        for field, want in ctl.table.items():
+            np.testing.assert_array_equal(want, np.asarray(getattr(table, field)), err_msg=name)
+    # ... and the two differ, so the loop above tells them apart.
+    assert np.any(np.asarray(policy.default_table(cfg.table).punch))
