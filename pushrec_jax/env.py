@@ -247,7 +247,9 @@ class PushRecoveryEnv(Env):
         loop0 = rollout.start_loop(self.robot, self.cfg, self.params, data0)
         tick = jax.jit(self._tick)
         zero = walk.WalkInputs.zero()
-        data, loop = data0, loop0
+        # Committed to the device from the first call: the tick's outputs are, and a first
+        # call on uncommitted inputs would compile the tick a second time (30 s on a CPU).
+        data, loop = jax.device_put((data0, loop0), jax.local_devices()[0])
         key = jax.random.PRNGKey(0)
         warm = int(round(WARMUP_S / self.dt))
         per_step = int(round(float(self.params.t_step) / self.dt))

@@ -132,3 +132,47 @@ def brax_pmap_compat() -> bool:
 
     jax.device_put_replicated = device_put_replicated
     return True
+
+
+_EVALUATOR_PATCHED = False
+
+
+def brax_evaluator_compat() -> bool:
+    """Give Brax 0.14.2's evaluator (`brax.training.acting.Evaluator.run_evaluation`) the
+    same input types at every call, so its MJX unroll compiles once, not twice.
+
+    Its first call (before any training) gets an eval state fresh from a jitted reset, on
+    no mesh, and the initial normaliser with a weak-typed `std_eps`; every later call gets
+    the state the last unroll returned, typed on the policy parameters' mesh (Brax's pmap
+    axis), and a strong `std_eps`. The two kinds are different programs to JAX: 45-70 s
+    of MJX compile each on a CPU (measured: the PPO test fixture compiled it twice). Here
+    every call's eval state is placed, replicated, on the parameters' mesh and the
+    parameters lose their weak types: the same values on the same devices. Returns False,
+    changing nothing, where Brax's evaluator has moved.
+    """
+    global _EVALUATOR_PATCHED
+    if _EVALUATOR_PATCHED:
+        return True
+    try:
+        from brax.training import acting
+
+        original = acting.Evaluator.run_evaluation
+    except (ImportError, AttributeError):
+        return False
+
+    import jax
+    import jax.numpy as jnp
+
+    def run_evaluation(self, policy_params, *args, **kwargs):
+        policy_params = jax.tree.map(lambda x: jnp.asarray(x, x.dtype), policy_params)
+        leaves = jax.tree.leaves(policy_params)
+        mesh = getattr(leaves[0].sharding, "mesh", None) if leaves else None
+        state = getattr(self, "_eval_state_to_donate", None)
+        if mesh is not None and state is not None:
+            rep = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
+            self._eval_state_to_donate = jax.device_put(state, rep)
+        return original(self, policy_params, *args, **kwargs)
+
+    acting.Evaluator.run_evaluation = run_evaluation
+    _EVALUATOR_PATCHED = True
+    return True

@@ -92,9 +92,10 @@ def train_policy(env: PushRecoveryEnv, c: dict, progress_fn=None, params_fn=None
     from brax.training.agents.ppo import networks as ppo_networks
     from brax.training.agents.ppo import train as ppo_train
 
-    from pushrec_jax.jaxsetup import brax_pmap_compat
+    from pushrec_jax.jaxsetup import brax_evaluator_compat, brax_pmap_compat
 
     brax_pmap_compat()
+    brax_evaluator_compat()
 
     # The policy's layers start small (variance scale POLICY_INIT_SCALE, not LeCun's 1), so
     # the first deterministic policy acts near A = 0: inside the trigger deadband

@@ -2,6 +2,8 @@
 
 import pushrec_jax  # noqa: F401  (first: it guards XLA's CPU thread pool before JAX starts)
 
+import contextlib
+
 import jax
 import pytest
 
@@ -19,6 +21,26 @@ def robot():
 @pytest.fixture(scope="session")
 def spec(robot):
     return robot.spec
+
+
+@contextlib.contextmanager
+def programs_of(fun_name: str):
+    """Yields a list that gets one entry per program JAX lowers for the jitted function
+    `fun_name` inside the block, whether XLA then compiles it or the persistent cache hands
+    it over. (A second program can come with no second trace: the same jaxpr on inputs
+    placed otherwise.)"""
+    seen = []
+
+    def listener(event, secs, **kw):
+        if (event == "/jax/core/compile/jaxpr_to_mlir_module_duration"
+                and kw.get("fun_name") == f"jit({fun_name})"):
+            seen.append(secs)
+
+    jax.monitoring.register_event_duration_secs_listener(listener)
+    try:
+        yield seen
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listener)
 
 
 CHUNK = 250  # physics steps per compiled MJX chunk (0.5 s at dt 0.002)

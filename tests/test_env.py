@@ -5,6 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from brax.envs.wrappers import training
+from conftest import programs_of
 
 from pushrec_jax import config as config_lib
 from pushrec_jax import env as env_lib
@@ -135,7 +136,9 @@ def test_start_states_cache_gives_the_same_env(env, robot):
     again = env_lib.PushRecoveryEnv(env.cfg, robot)
     assert all(np.array_equal(a, b) for a, b in zip(want, jax.tree.leaves(again.start_states())))
     path.write_bytes(b"not an npz")
-    rebuilt = env_lib.PushRecoveryEnv(env.cfg, robot)
+    with programs_of("tick") as lowered:
+        rebuilt = env_lib.PushRecoveryEnv(env.cfg, robot)
+    assert len(lowered) == 1, lowered     # one program for every tick of the settling walk
     assert all(np.array_equal(a, b)
                for a, b in zip(want, jax.tree.leaves(rebuilt.start_states())))
     with np.load(path) as z:

@@ -10,6 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import programs_of
 
 from pushrec_jax import config as config_lib
 from pushrec_jax import export, mlp, policy, runtime, trial
@@ -43,9 +44,12 @@ def trained(ppo_env):
     from pushrec_jax import ppo
 
     evals, saved = [], []
-    learned, make_policy, params = ppo.train_policy(
-        ppo_env, TINY, lambda step, m: evals.append(dict(m, step=step)),
-        brax_params_fn=lambda step, p: saved.append((step, p)), step_offset=OFFSET)
+    with programs_of("generate_eval_unroll") as eval_programs:
+        learned, make_policy, params = ppo.train_policy(
+            ppo_env, TINY, lambda step, m: evals.append(dict(m, step=step)),
+            brax_params_fn=lambda step, p: saved.append((step, p)), step_offset=OFFSET)
+    # Brax's evaluator ran 3 times through one program (`jaxsetup.brax_evaluator_compat`).
+    assert len(eval_programs) == 1, eval_programs
     return learned, make_policy, params, evals, saved
 
 

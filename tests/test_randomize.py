@@ -44,15 +44,20 @@ def test_randomised_trials_differ_and_stay_finite(robot):
                           jnp.full((3,), env.push_step(), jnp.int32), jnp.zeros(3, jnp.int32),
                           jax.random.split(jax.random.PRNGKey(3), 3))
     table = policy.default_table(cfg.table)
+    nominal_v = physics.nominal_variation(robot)
 
+    # One program for both kinds: each world's physics is the draw `trial.run` makes from
+    # its key when given none (`env.draw_variation(fold_in(key, 1))`), or the nominal model.
     def one(key, nominal):
-        v = physics.nominal_variation(robot) if nominal else None
+        drawn = env.draw_variation(jax.random.fold_in(key, 1))
+        v = jax.tree.map(lambda n, d: jnp.where(nominal, n, d), nominal_v, drawn)
         return trial.run(env, table, pushes.impulse_ns[0], env.push_step(), 0, key, v)[1]
 
-    run = jax.jit(jax.vmap(one, in_axes=(0, None)), static_argnums=1)
-    rand, nom = run(pushes.key, False), run(pushes.key, True)
-    torso_r, torso_n = np.asarray(rand.torso_pos), np.asarray(nom.torso_pos)
+    keys = jnp.concatenate([pushes.key[:2], pushes.key[:2]])
+    nominal = jnp.asarray([False, False, True, True])
+    torso = np.asarray(jax.jit(jax.vmap(one))(keys, nominal).torso_pos)
+    torso_r, torso_n = torso[:2], torso[2:]
     assert np.all(np.isfinite(torso_r))
     np.testing.assert_allclose(torso_n[0], torso_n[1], atol=1e-6)   # nominal: same physics
     assert np.abs(torso_r[0] - torso_r[1]).max() > 1e-4             # drawn: not the same
-    assert np.abs(torso_r[0] - torso_n[0]).max() > 1e-4
+    assert np.abs(torso_r[0] - torso_n[0]).max() > 1e-4             # the same key, nominal
