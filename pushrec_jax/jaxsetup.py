@@ -85,13 +85,55 @@ def unbatch_lapack_on_cpu() -> bool:
 
 
 def enable_compilation_cache(path: str | os.PathLike | None = None) -> Path:
+    """JAX's persistent compilation cache at `path` (see the module docstring). With
+    $PUSHREC_COMPILE_LOG set, this process also logs its compiles there (`log_compiles`)."""
     import jax
 
     where = Path(path or os.environ.get("JAX_COMPILATION_CACHE_DIR") or DEFAULT_DIR)
     jax.config.update("jax_compilation_cache_dir", str(where))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    if os.environ.get(COMPILE_LOG_ENV):
+        log_compiles(os.environ[COMPILE_LOG_ENV])
     return where
+
+
+COMPILE_LOG_ENV = "PUSHREC_COMPILE_LOG"
+_COMPILE_LOGS: set[str] = set()
+
+
+def log_compiles(path: str | os.PathLike, min_s: float = 0.5):
+    """Append one tab-separated line per JAX compile step of at least `min_s` seconds to
+    `path`: unix time, pid, $PYTEST_CURRENT_TEST (or -), the event (a jaxpr trace, the
+    lowering, XLA's compile, or the seconds a persistent-cache hit saved), seconds, and the
+    function. Every process that enables the cache logs, so a whole `make test` (workers,
+    notebook kernels, subprocesses) writes one file: where the suite's time goes, per test
+    and per program (docs/PERFORMANCE.md; `experiments/compile_report.py` sums it up).
+    Returns a function that stops the logging."""
+    import time
+
+    import jax
+
+    path = str(path)
+    if path in _COMPILE_LOGS:
+        return lambda: None
+    _COMPILE_LOGS.add(path)
+
+    def listener(event, secs, **kw):
+        if secs < min_s or not event.startswith(("/jax/core/compile/",
+                                                 "/jax/compilation_cache/compile_time")):
+            return
+        test = os.environ.get("PYTEST_CURRENT_TEST", "-")
+        with open(path, "a") as f:
+            f.write(f"{time.time():.1f}\t{os.getpid()}\t{test}\t{event}\t{secs:.2f}\t"
+                    f"{kw.get('fun_name', '')}\n")
+
+    jax.monitoring.register_event_duration_secs_listener(listener)
+
+    def stop():
+        jax.monitoring.unregister_event_duration_listener(listener)
+        _COMPILE_LOGS.discard(path)
+    return stop
 
 
 # The axis name of Brax 0.14.2's training pmaps (`brax.training.agents.ppo.train.
