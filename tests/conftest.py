@@ -3,6 +3,8 @@
 import pushrec_jax  # noqa: F401  (first: it guards XLA's CPU thread pool before JAX starts)
 
 import contextlib
+import importlib.util
+from pathlib import Path
 
 import jax
 import pytest
@@ -21,6 +23,15 @@ def robot():
 @pytest.fixture(scope="session")
 def spec(robot):
     return robot.spec
+
+
+def load_script(name: str):
+    """experiments/NAME.py as a module (its `main(argv)`, `parse` and helpers), not run."""
+    path = Path(__file__).resolve().parent.parent / "experiments" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(name, path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
 
 
 @contextlib.contextmanager

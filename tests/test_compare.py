@@ -1,12 +1,12 @@
 """experiments/compare.py refuses bad input with one line and exit code 2, before JAX; it
 batches only the policies that stack."""
 
-import importlib.util
 import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
+from conftest import load_script
 
 SCRIPT = Path(__file__).resolve().parent.parent / "experiments" / "compare.py"
 
@@ -32,9 +32,7 @@ def test_bad_input_exits_2_naming_the_problem(tmp_path):
 
 
 def test_policies_batch_only_with_their_own_shapes():
-    spec = importlib.util.spec_from_file_location("compare", SCRIPT)
-    compare = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(compare)
+    compare = load_script("compare")
     from pushrec_jax import config, mlp, policy
 
     def net(width):

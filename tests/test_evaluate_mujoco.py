@@ -6,6 +6,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+from conftest import load_script
+
 from pushrec_jax import config as config_lib
 from pushrec_jax import export, policy
 
@@ -74,13 +76,9 @@ def test_bad_input_exits_2(tmp_path):
 def test_references_reach_the_runtime_as_their_tables(robot):
     """`none` and `default` in place of a path: the runtime the MuJoCo C half drives holds
     the zero table and the hand-tuned one, under the default config (no MJX)."""
-    import importlib.util
-
     import numpy as np
 
-    spec = importlib.util.spec_from_file_location("evaluate_mujoco", SCRIPT)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = load_script("evaluate_mujoco")
     args, ex, cfg, fine = mod.parse(["none", "--walk", "forward"])
     assert ex is None and cfg.env.walk == "forward" and fine.sim.dt_s == 0.0005
     assert config_lib.to_dict(cfg.table) == config_lib.to_dict(config_lib.Config().table)

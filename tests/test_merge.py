@@ -2,12 +2,12 @@
 and `experiments/merge_tables.py` (NumPy exports only: nothing compiles)."""
 
 import dataclasses
-import importlib.util
 import json
 from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import load_script
 
 from pushrec_jax import config as config_lib
 from pushrec_jax import export, policy, walk
@@ -15,10 +15,7 @@ from pushrec_jax.config import TABLE_PRESETS
 from pushrec_jax.sensors import Observation
 
 LARGE = TABLE_PRESETS["large"]
-_spec = importlib.util.spec_from_file_location(
-    "merge_tables", Path(__file__).parents[1] / "experiments" / "merge_tables.py")
-merge_tables = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(merge_tables)
+merge_tables = load_script("merge_tables")
 
 
 def table(seed, spec=LARGE):

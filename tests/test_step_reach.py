@@ -1,11 +1,9 @@
 """experiments/step_reach.py: its crossover landing rule (no physics) and its bad input."""
 
-import importlib.util
-from pathlib import Path
-
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import load_script
 
 from pushrec_jax import walk
 from pushrec_jax.config import WalkConfig
@@ -13,11 +11,7 @@ from pushrec_jax.config import WalkConfig
 
 @pytest.fixture(scope="module")
 def probe():
-    spec = importlib.util.spec_from_file_location(
-        "step_reach", Path(__file__).parent.parent / "experiments" / "step_reach.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("step_reach")
 
 
 def _land(rule, p, target_y, support=walk.LEFT):

@@ -9,6 +9,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import load_script
 from jax.flatten_util import ravel_pytree
 
 from pushrec_jax import checkpoint, es, export, policy, train, trial
@@ -281,13 +282,7 @@ def test_trainer_evaluate_runs_tables_by_pushes_in_the_episode_program(full_run,
                                         "config's (1, 1, 1, 1, 1, 1)"),
 ])
 def test_cli_bad_input_exits_2_with_one_line(argv, message, capsys):
-    import importlib.util
-    from pathlib import Path
-
-    spec = importlib.util.spec_from_file_location(
-        "train_es", Path(__file__).parent.parent / "experiments" / "train_es.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = load_script("train_es")
     with pytest.raises(SystemExit) as exc:
         mod.main(argv)
     assert exc.value.code == 2
