@@ -17,8 +17,12 @@ program for every chunk of `--batch` candidates). Reported:
   whatever it did at smaller ones; `any_area_ns2`, the polygon of those radii. One table
   picked per direction, with no first-fall rule: no single table of the family does better
   on this ladder, and a region scored on a finer grid can add at most one ladder step.
-- `best`: the single candidate with the largest ladder region (`trial.largest_survived` on the
-  ladder; pushes below the ladder's first magnitude taken as survived), its radii and area.
+- `per_direction_ns`: per direction, the largest first-fall ladder radius of any candidate
+  (`trial.largest_survived` on the ladder, pushes below its first magnitude taken as
+  survived); `per_direction_area_ns2`, its polygon. Also a bound of the family, tighter:
+  a survival past an earlier fall no longer counts.
+- `best`: the single candidate with the largest ladder region (its first-fall radii), its
+  radii and area.
   `--save-best` exports it (`export.save`) for the full grid of `stability_region.py`.
 - `survivors`: per direction and magnitude, how many candidates survived.
 
@@ -72,6 +76,10 @@ def parse(argv):
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--set", action="append", default=[], metavar="a.b=value")
     p.add_argument("--save-best", default=None, metavar="PATH.npz")
+    p.add_argument("--figure", default=None, metavar="PATH.png",
+                   help="the start's ladder region against the two bounds")
+    p.add_argument("--target-ns2", type=float, default=None, metavar="A",
+                   help="with --figure: draw the region of area A with one radius all round")
     p.add_argument("--json", action="store_true")
     args = p.parse_args(argv)
     try:
@@ -93,10 +101,12 @@ def parse(argv):
         cfg = config_lib.apply_overrides(cfg, args.set)
         cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, walk=args.walk))
         cfg.validate()
-        if args.save_best:
-            folder = Path(args.save_best).resolve().parent
-            if not folder.is_dir():
-                raise ConfigError(f"--save-best {args.save_best}: no such folder")
+        for flag, path in (("--save-best", args.save_best), ("--figure", args.figure)):
+            if path and not Path(path).resolve().parent.is_dir():
+                raise ConfigError(f"{flag} {path}: no such folder")
+        if args.target_ns2 is not None and not (np.isfinite(args.target_ns2)
+                                                and args.target_ns2 > 0):
+            raise ConfigError(f"--target-ns2 must be a positive area, got {args.target_ns2}")
     except (ConfigError, export.ExportError) as err:
         p.exit(2, f"region_bound: {err}\n")
     return args, cfg
@@ -124,15 +134,42 @@ def bound(directions_deg, magnitudes_ns, survived) -> dict:
     radii = trial.largest_survived(m, s)                            # (C, Ph, D)
     area = trial.region_area(directions_deg, radii).mean(-1)        # (C,)
     best = int(np.argmax(area))
+    per_direction = radii.max(axis=0)                               # (Ph, D)
     return {
         "any_ns": any_ns.min(0).round(3).tolist(),
         "any_area_ns2": round(float(trial.region_area(directions_deg, any_ns).mean()), 4),
+        "per_direction_ns": per_direction.min(0).round(3).tolist(),
+        "per_direction_area_ns2": round(float(
+            trial.region_area(directions_deg, per_direction).mean()), 4),
         "best": {"candidate": best, "area_ns2": round(float(area[best]), 4),
                  "max_impulse_ns": radii[best].min(0).round(3).tolist()},
         "start": {"area_ns2": round(float(area[0]), 4),
                   "max_impulse_ns": radii[0].min(0).round(3).tolist()},
         "survivors": s.all(axis=1).sum(0).tolist(),     # (D, M): at every phase
     }
+
+
+def figure(path, directions_deg, report: dict, target_ns2: float | None = None) -> None:
+    """The start's ladder region, the per-direction bound, the any-candidate bound and (with
+    `target_ns2`) the region of that area with one radius all round, in the (J_x, J_y) plane
+    (per direction, the worst walk phase)."""
+    from pushrec_jax import evaluate, trial
+
+    dirs = np.asarray(directions_deg, np.float64)
+
+    def region(radii):
+        r = np.asarray(radii, np.float64)[None]
+        return trial.Region(dirs, r, trial.region_area(dirs, r), None, None)
+
+    name = Path(report["table"]).name
+    shown = {f"start ({name})": region(report["start"]["max_impulse_ns"]),
+             "best candidate per direction": region(report["per_direction_ns"]),
+             "any candidate, any push": region(report["any_ns"])}
+    if target_ns2:
+        shown["target"] = region(np.full(dirs.shape, np.sqrt(
+            target_ns2 / float(trial.region_area(dirs, np.ones_like(dirs))))))
+    evaluate.plot_regions(shown, path, title=f"{report['candidates']} tables near the start, "
+                          f"{report['walk']}, dt {report['dt_s']:g} s")
 
 
 def main(argv=None) -> int:
@@ -172,7 +209,7 @@ def main(argv=None) -> int:
             print(f"candidates {i + b - pad}/{args.candidates}: "
                   f"{time.perf_counter() - t0:.0f} s", flush=True)
     survived = ~np.concatenate(fell)
-    report = {"start": args.params or args.recovery or "default", "walk": cfg.env.walk,
+    report = {"table": args.params or args.recovery or "default", "walk": cfg.env.walk,
               "dt_s": cfg.sim.dt_s, "candidates": args.candidates, "sigma": list(args.sigmas),
               "seed": args.seed, "phases": list(grid.phases),
               "directions_deg": list(grid.directions_deg), "ladder_ns": list(args.magnitudes)}
@@ -181,12 +218,17 @@ def main(argv=None) -> int:
         best = unravel(jnp.asarray(cand[report["best"]["candidate"]]))
         export.save(args.save_best, cfg, env.robot, best)
         report["saved"] = args.save_best
+    if args.figure:
+        figure(args.figure, grid.directions_deg, report, args.target_ns2)
+        report["figure"] = args.figure
     report.update(trials=int(survived.size), wall_s=round(time.perf_counter() - t0, 1),
                   backend=jax.default_backend())
     if args.json:
         print(json.dumps(report))
     else:
         print(f"any candidate: {report['any_ns']} -> {report['any_area_ns2']:.3f} N^2 s^2; "
+              f"first fall per direction: {report['per_direction_ns']} -> "
+              f"{report['per_direction_area_ns2']:.3f}; "
               f"best single: {report['best']['area_ns2']:.3f} (candidate "
               f"{report['best']['candidate']}); start {report['start']['area_ns2']:.3f}")
         print("survivors (candidates), direction x " + ", ".join(f"{m:g}" for m in args.magnitudes)

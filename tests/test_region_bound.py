@@ -42,6 +42,10 @@ def test_bound_takes_the_best_candidate_per_direction(rb):
     assert out["any_ns"] == [2.4, 2.4, 2.0, 2.0]     # no first-fall rule across candidates
     assert out["any_area_ns2"] == pytest.approx(
         float(trial.region_area(dirs, [2.4, 2.4, 2.0, 2.0])), abs=1e-4)
+    # with each candidate's first fall: 2.4 from behind (candidate 1), 2.0 elsewhere (2)
+    assert out["per_direction_ns"] == [2.4, 2.0, 2.0, 2.0]
+    assert out["per_direction_area_ns2"] == pytest.approx(
+        float(trial.region_area(dirs, [2.4, 2.0, 2.0, 2.0])), abs=1e-4)
     assert out["best"]["candidate"] == 2
     assert out["best"]["max_impulse_ns"] == [2.0, 2.0, 2.0, 2.0]
     assert out["best"]["area_ns2"] == pytest.approx(float(trial.region_area(dirs, [2.0] * 4)))
@@ -71,6 +75,8 @@ def test_bound_over_walk_phases_takes_the_worst_phase_per_direction(rb):
     (["--params", "/no/such/table.npz"], "/no/such/table.npz"),
     (["--set", "walk.nope=1"], "unknown config key 'walk.nope'"),
     (["--save-best", "/no/such/dir/best.npz"], "--save-best /no/such/dir/best.npz: no such folder"),
+    (["--figure", "/no/such/dir/b.png"], "--figure /no/such/dir/b.png: no such folder"),
+    (["--target-ns2", "-1"], "--target-ns2 must be a positive area"),
 ])
 def test_bad_input_exits_2_with_one_line(rb, argv, message, capsys):
     with pytest.raises(SystemExit) as exc:
@@ -78,3 +84,13 @@ def test_bad_input_exits_2_with_one_line(rb, argv, message, capsys):
     assert exc.value.code == 2
     err = capsys.readouterr().err.strip()
     assert message in err and len(err.splitlines()) == 1, err
+
+
+def test_figure_draws_the_start_the_bounds_and_the_target(rb, tmp_path):
+    dirs = [0.0, 90.0, 180.0, 270.0]
+    s = np.ones((2, 1, 4, 2), bool)
+    report = {"table": "assets/tables/merged.npz", "walk": "stop", "dt_s": 0.002,
+              "candidates": 2, **rb.bound(dirs, (1.6, 2.0), s)}
+    out = tmp_path / "bound.png"
+    rb.figure(out, dirs, report, target_ns2=8.0)
+    assert out.stat().st_size > 10_000
