@@ -76,6 +76,8 @@ def parse(argv):
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--set", action="append", default=[], metavar="a.b=value")
     p.add_argument("--save-best", default=None, metavar="PATH.npz")
+    p.add_argument("--save-survived", default=None, metavar="PATH.npz",
+                   help="every trial's outcome: survived (C, Ph, D, M), sigma (C,), the grid")
     p.add_argument("--figure", default=None, metavar="PATH.png",
                    help="the start's ladder region against the two bounds")
     p.add_argument("--target-ns2", type=float, default=None, metavar="A",
@@ -101,7 +103,8 @@ def parse(argv):
         cfg = config_lib.apply_overrides(cfg, args.set)
         cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, walk=args.walk))
         cfg.validate()
-        for flag, path in (("--save-best", args.save_best), ("--figure", args.figure)):
+        for flag, path in (("--save-best", args.save_best), ("--figure", args.figure),
+                           ("--save-survived", args.save_survived)):
             if path and not Path(path).resolve().parent.is_dir():
                 raise ConfigError(f"{flag} {path}: no such folder")
         if args.target_ns2 is not None and not (np.isfinite(args.target_ns2)
@@ -112,12 +115,17 @@ def parse(argv):
     return args, cfg
 
 
+def draw_sigmas(sigmas, n: int) -> np.ndarray:
+    """(n,) the sigma of each draw: 0 for the start, then `sigmas` in turn."""
+    return np.asarray([0.0] + [sigmas[i % len(sigmas)] for i in range(n - 1)])
+
+
 def draws(x0, scale, lower, upper, sigmas, n: int, seed: int) -> np.ndarray:
     """(n, len(x0)): row 0 the start, row i x0 + sigmas[(i-1) % k] * scale * eps_i, clipped to
     [lower, upper] (NumPy, so the draws do not depend on the backend)."""
     x0, scale = np.asarray(x0, np.float64), np.asarray(scale, np.float64)
     eps = np.random.default_rng(seed).standard_normal((n, x0.size))
-    sig = np.asarray([0.0] + [sigmas[i % len(sigmas)] for i in range(n - 1)])
+    sig = draw_sigmas(sigmas, n)
     out = np.clip(x0 + sig[:, None] * scale * eps, lower, upper)
     return out.astype(np.float32)
 
@@ -218,6 +226,12 @@ def main(argv=None) -> int:
         best = unravel(jnp.asarray(cand[report["best"]["candidate"]]))
         export.save(args.save_best, cfg, env.robot, best)
         report["saved"] = args.save_best
+    if args.save_survived:
+        export.write_npz_atomic(args.save_survived, {
+            "survived": survived, "sigma": draw_sigmas(args.sigmas, args.candidates),
+            "directions_deg": np.asarray(grid.directions_deg),
+            "magnitudes_ns": np.asarray(grid.magnitudes_ns), "phases": np.asarray(grid.phases)})
+        report["survived_saved"] = args.save_survived
     if args.figure:
         figure(args.figure, grid.directions_deg, report, args.target_ns2)
         report["figure"] = args.figure

@@ -26,6 +26,7 @@ def test_draws_keep_the_start_and_the_bounds_and_cycle_sigma(rb):
     np.testing.assert_array_equal(free, rb.draws(x0, scale, -inf, inf, (0.1, 1.0), n, seed=3))
     assert not np.array_equal(free, rb.draws(x0, scale, -inf, inf, (0.1, 1.0), n, seed=4))
     lo, hi = np.full(dim, -0.5, np.float32), np.full(dim, 0.5, np.float32)
+    assert rb.draw_sigmas((0.1, 1.0), 5).tolist() == [0.0, 0.1, 1.0, 0.1, 1.0]
     held = rb.draws(np.zeros(dim), scale, lo, hi, (1.0,), 50, seed=0)
     assert held.min() == -0.5 and held.max() == 0.5              # clipped, and reached
 
@@ -76,6 +77,7 @@ def test_bound_over_walk_phases_takes_the_worst_phase_per_direction(rb):
     (["--set", "walk.nope=1"], "unknown config key 'walk.nope'"),
     (["--save-best", "/no/such/dir/best.npz"], "--save-best /no/such/dir/best.npz: no such folder"),
     (["--figure", "/no/such/dir/b.png"], "--figure /no/such/dir/b.png: no such folder"),
+    (["--save-survived", "/no/such/dir/s.npz"], "--save-survived /no/such/dir/s.npz: no such"),
     (["--target-ns2", "-1"], "--target-ns2 must be a positive area"),
 ])
 def test_bad_input_exits_2_with_one_line(rb, argv, message, capsys):
