@@ -138,7 +138,7 @@ def bound(directions_deg, magnitudes_ns, survived) -> dict:
     s = np.asarray(survived, bool)
     m = np.asarray(magnitudes_ns, np.float64)
     anyone = s.any(axis=0)                                          # (Ph, D, M)
-    any_ns = np.where(anyone.any(-1), np.max(np.where(anyone, m, 0.0), -1), 0.0)
+    any_ns = np.max(np.where(anyone, m, 0.0), -1)                   # 0 where none survived
     radii = trial.largest_survived(m, s)                            # (C, Ph, D)
     area = trial.region_area(directions_deg, radii).mean(-1)        # (C,)
     best = int(np.argmax(area))
