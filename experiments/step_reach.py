@@ -3,6 +3,11 @@
     python experiments/step_reach.py lateral --json            # default landing vs crossover
     python experiments/step_reach.py lateral --trace 1.75 --figure docs/figures/step_reach_lateral.png
     python experiments/step_reach.py sagittal --json           # the table's sagittal step swept
+    python experiments/step_reach.py sagittal --params assets/tables/merged.npz \
+        --first-step 0.06,0.09,0.12,0.15 --set recovery.x_capture_max_m=0.25 --json
+    python experiments/step_reach.py sagittal --params assets/tables/merged.npz \
+        --first-step 0.15 --trace 1.6 --set recovery.x_capture_max_m=0.25 \
+        --figure docs/figures/step_reach_sagittal.png
 
 Both push the default table (`policy.default_table`), or an export's (`--params`, with its
 own config), standing, MJX at `sim.dt_s` (0.002 here unless `--set` says otherwise), magnitudes 1.25 to 2.75 N·s in steps of 0.125, and report
@@ -21,7 +26,15 @@ flag (`walk.walk_step`) are swapped in this process only; nothing else changes.
 
 `sagittal` sweeps the table's sagittal step entries (deadband, punch, gain, saturation of the
 gyro input; the other entries as the default table) at 0 and 180 degrees, one compile for
-the whole sweep (the tables are the candidate axis of `trial.evaluate`).
+the whole sweep (the tables are the candidate axis of `trial.evaluate`). With
+`--first-step C,C` it pushes the table as it is instead, once with its own steps and once
+for each C with its **first capture step forced**: the step the table fires from STOP lands
+C m ahead of the body point along the push (behind it for a push from ahead), whatever
+x_capture the table asked for; its lateral part and every later step are the table's. The
+table's own x_capture is still capped at `recovery.x_capture_max_m`; C is not. One compile
+for all of it. `--trace J` pushes J N·s from the first direction under each of those step
+rules and prints the path of both soles, their pitch and the torso's (from the trial's qpos,
+MuJoCo C kinematics), the planned landing and ξ_x, tick by tick (`--figure`: drawn).
 """
 
 from __future__ import annotations
@@ -55,7 +68,12 @@ def parse(argv):
     p.add_argument("--hold", action="store_true",
                    help="crossover: stop in the crossed stance (no closing step after it)")
     p.add_argument("--trace", type=float, default=None, metavar="J",
-                   help="lateral: one push of J N·s toward +y under both rules, tick by tick")
+                   help="lateral: one push of J N·s toward +y under both rules, tick by "
+                        "tick; sagittal: from the first direction, with the table's own "
+                        "step and each --first-step")
+    p.add_argument("--first-step", default=None, metavar="M,M",
+                   help="sagittal: the first capture step forced to land M m from the "
+                        "body point along the push (instead of the sweep)")
     p.add_argument("--figure", default=None, metavar="PATH.png", help="with --trace: draw it")
     p.add_argument("--set", action="append", default=[], metavar="a.b=value")
     p.add_argument("--json", action="store_true")
@@ -72,8 +90,11 @@ def parse(argv):
             raise ConfigError("need 0 < --clear < --max-width")
         if not args.trigger >= 0.0:
             raise ConfigError("--trigger must be >= 0")
-        if args.trace is not None and (args.probe != "lateral" or not args.trace > 0.0):
-            raise ConfigError("--trace takes a positive impulse, with the lateral probe")
+        args.first_step = parse_first_step(args.first_step, args.probe, args.directions)
+        if args.trace is not None and not (args.trace > 0.0 and math.isfinite(args.trace)):
+            raise ConfigError("--trace takes a positive impulse")
+        if args.trace is not None and args.probe == "sagittal" and not args.first_step:
+            raise ConfigError("--trace with the sagittal probe needs --first-step")
         if args.figure and (args.trace is None or not Path(args.figure).parent.is_dir()):
             raise ConfigError(f"--figure {args.figure}: needs --trace and an existing folder")
         cfg = config_lib.Config()
@@ -87,6 +108,26 @@ def parse(argv):
     except (ConfigError, export.ExportError) as err:
         p.exit(2, f"step_reach: {err}\n")
     return args, cfg
+
+
+def parse_first_step(text, probe, directions):
+    """`--first-step M,M` as a list of landing distances (m), or [] when not given."""
+    from pushrec_jax.config import ConfigError
+
+    if text is None:
+        return []
+    if probe != "sagittal":
+        raise ConfigError("--first-step goes with the sagittal probe")
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        raise ConfigError(f"--first-step {text!r}: not a list of metres")
+    if not all(math.isfinite(v) and v > 0.0 for v in values):
+        raise ConfigError(f"--first-step {text}: every distance must be positive and finite")
+    for d in directions:
+        if abs(math.cos(math.radians(d))) < 1e-6:
+            raise ConfigError(f"--first-step: direction {d:g} has no sagittal part")
+    return values
 
 
 def the_table(args, env):
@@ -279,6 +320,46 @@ def plot_traces(traces, half_width_m, impulse_ns, table_name, path):
     plt.close(fig)
 
 
+def plot_sagittal(traces, impulse_ns, direction_deg, table_name, path):
+    """Per step rule: the soles' x, the planned landing and ξ_x (top); each sole's pitch and
+    the torso's (bottom), against time."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    n = len(traces)
+    fig, axes = plt.subplots(2, n, figsize=(4.6 * n, 6.4), sharex=True, sharey="row",
+                             squeeze=False)
+    for k, (rule, rows) in enumerate(traces.items()):
+        t = np.array([r["t_s"] for r in rows])
+        top, bottom = axes[0, k], axes[1, k]
+        for foot, colour in (("left", "tab:blue"), ("right", "tab:red")):
+            top.plot(t, [r[f"{foot}_x"] for r in rows], color=colour, label=f"{foot} sole x")
+            bottom.plot(t, [r[f"{foot}_pitch_deg"] for r in rows], color=colour,
+                        label=f"{foot} sole")
+        top.plot(t, [r["xi_x"] for r in rows], "k", lw=2, label="capture point ξ_x")
+        top.plot(t, [r["landing_x"] for r in rows], "k:", label="planned landing")
+        bottom.plot(t, [r["torso_pitch_deg"] for r in rows], "k", lw=2, label="torso")
+        for ax in (top, bottom):
+            if rows[-1].get("fell"):
+                ax.axvline(rows[-1]["t_s"], color="grey", ls="--",
+                           label="fall" if ax is top else None)
+            ax.grid(alpha=0.3)
+        top.set_title(rule if rule == "table" else rule.replace("first step", "first step at"),
+                      fontsize=10)
+        bottom.set_xlabel("time (s); the push at %.2f s" % rows[0]["t_s"])
+    axes[0, 0].set_ylabel("x (m), + = forward")
+    axes[1, 0].set_ylabel("pitch (deg), + = forward / toe down")
+    axes[0, 0].legend(fontsize=7, loc="upper left")
+    axes[1, 0].legend(fontsize=7, loc="upper left")
+    fig.suptitle(f"{impulse_ns:g} N·s at {direction_deg:g}°, standing, table {table_name} (MJX)",
+                 fontsize=11)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def run_sagittal(args, cfg):
     import jax
     import jax.numpy as jnp
@@ -312,6 +393,154 @@ def run_sagittal(args, cfg):
     return {"sweep": rows, "best_ns": best}
 
 
+def first_step_act(own_act, landing_m):
+    """`policy.act` whose first capture step lands `landing_m` from the body point: when the
+    table fires the step strategy from STOP, its sagittal x_capture becomes `landing_m`
+    (signed: negative steps back). Every other tick and every later step is the table's.
+    `landing_m` may be traced (0: the table's own step)."""
+    import jax.numpy as jnp
+
+    from pushrec_jax import walk
+
+    def act(spec, rec, params, obs, ws, ps_hip, ps_step):
+        a = own_act(spec, rec, params, obs, ws, ps_hip, ps_step)
+        x = a.x_capture
+        first = (ws == walk.STOP) & jnp.any(x != 0.0) & (landing_m != 0.0)
+        return a._replace(x_capture=jnp.where(first, x.at[0].set(landing_m), x))
+
+    return act
+
+
+class _FirstStep:
+    """`policy.act` with its first capture step forced (`first_step_act`), while in `with`."""
+
+    def __init__(self, landing_m):
+        self.landing_m = landing_m
+
+    def __enter__(self):
+        from pushrec_jax import policy
+
+        self.own = policy.act
+        policy.act = first_step_act(self.own, self.landing_m)
+
+    def __exit__(self, *exc):
+        from pushrec_jax import policy
+
+        policy.act = self.own
+
+
+def _forced_trials(env, table, landing, pushes):
+    """Trial results and traces of `table` against `pushes`, each trial with its own forced
+    first step (`landing` (P,), m; 0 the table's own)."""
+    import jax
+
+    from pushrec_jax import trial
+
+    def one(c, impulse, push_step, phase, key):
+        with _FirstStep(c):
+            return trial.run(env, table, impulse, push_step, phase, key)
+
+    return jax.jit(jax.vmap(one))(landing, *pushes)
+
+
+def run_first_step(args, cfg):
+    """The table's largest push per direction with its own steps and with each forced first
+    step, one compile for all."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from pushrec_jax.env import PushRecoveryEnv
+
+    env = PushRecoveryEnv(cfg)
+    table = the_table(args, env)
+    pushes = pushes_for(env, args.directions)
+    rules = [0.0] + list(args.first_step)
+    sign = np.sign(np.cos(np.radians(args.directions)))
+    n = len(MAGNITUDES)
+    landing = np.concatenate([np.repeat(c * sign, n) for c in rules]).astype(np.float32)
+    tiled = jax.tree.map(lambda a: jnp.concatenate([a] * len(rules)), pushes)
+    res, _ = _forced_trials(env, table, jnp.asarray(landing), tiled)
+    fell = np.asarray(res.fell).reshape(len(rules), len(args.directions), n)
+    names = [str(d) for d in args.directions]
+    rows = [{"first_step_m": "table" if c == 0.0 else c,
+             "largest_ns": dict(zip(names, largest(f))),
+             "survived": {k: "".join("X" if x else "." for x in row)
+                          for k, row in zip(names, f)}}
+            for c, f in zip(rules, fell)]
+    return {"first_step": rows}
+
+
+def pitches_deg(model, qpos, sole_site_ids, torso_body_id):
+    """Pitch (deg, forward / toe down positive) of each sole and of the torso at every row
+    of `qpos` (T, nq): (T, 3), left sole, right sole, torso, from MuJoCo C kinematics."""
+    import mujoco
+    import numpy as np
+
+    data = mujoco.MjData(model)
+    out = np.zeros((len(qpos), 3))
+    for i, q in enumerate(qpos):
+        data.qpos[:] = q
+        mujoco.mj_kinematics(model, data)
+        frames = [data.site_xmat[s] for s in sole_site_ids] + [data.xmat[torso_body_id]]
+        for j, r in enumerate(frames):
+            r = r.reshape(3, 3)
+            out[i, j] = np.degrees(np.arctan2(-r[2, 0], r[2, 2]))
+    return out
+
+
+def trace_sagittal(args, cfg):
+    """One push of `--trace` N·s from the first direction with the table's own step and each
+    forced first step: both soles, their pitch, the planned landing and ξ_x, tick by tick."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from pushrec_jax import walk
+    from pushrec_jax.env import PushRecoveryEnv
+
+    env = PushRecoveryEnv(cfg)
+    table = the_table(args, env)
+    d = math.radians(args.directions[0])
+    rules = [0.0] + list(args.first_step)
+    k = len(rules)
+    sign = math.copysign(1.0, math.cos(d))
+    pushes = pushes_for(env, args.directions[:1])
+    one = jax.tree.map(lambda a: jnp.stack([a[0]] * k), pushes)
+    one = one._replace(impulse_ns=jnp.tile(jnp.asarray(
+        [[args.trace * math.cos(d), args.trace * math.sin(d)]], jnp.float32), (k, 1)))
+    res, tr = _forced_trials(env, table, jnp.asarray([c * sign for c in rules], jnp.float32),
+                             one)
+    traces = {}
+    start = env.push_step() // env.substeps - 1
+    for r, c in enumerate(rules):
+        com, soles = np.asarray(tr.com[r]), np.asarray(tr.soles[r])
+        xi = com[:, 0] + float(env.params.tau) * np.gradient(com[:, 0], env.dt)
+        pitch = pitches_deg(env.robot.model, np.asarray(tr.qpos[r]),
+                            env.spec.sole_site_ids, env.spec.torso_body_id)
+        rows = []
+        for i in range(start, env.n_ticks):
+            rows.append({"t_s": round((i + 1) * env.dt, 3),
+                         "ws": walk.WS_NAMES[int(tr.ws[r][i])],
+                         "support": "LR"[int(tr.support[r][i])],
+                         "landing_x": round(float(tr.swing_end[r][i][0]), 3),
+                         "left_x": round(float(soles[i, 0, 0]), 3),
+                         "right_x": round(float(soles[i, 1, 0]), 3),
+                         "left_z": round(float(soles[i, 0, 2]), 3),
+                         "right_z": round(float(soles[i, 1, 2]), 3),
+                         "left_pitch_deg": round(float(pitch[i, 0]), 1),
+                         "right_pitch_deg": round(float(pitch[i, 1]), 1),
+                         "xi_x": round(float(xi[i]), 3),
+                         "torso_pitch_deg": round(float(pitch[i, 2]), 1),
+                         "theta_imu_pitch_deg": round(float(np.degrees(tr.theta_imu[r][i][1])),
+                                                      1)})
+            if bool(tr.fallen[r][i]):
+                rows[-1]["fell"] = True
+                break
+        traces["table" if c == 0.0 else f"first step {c:g} m"] = rows
+    return traces
+
+
 def main(argv=None) -> int:
     args, cfg = parse(sys.argv[1:] if argv is None else argv)
     from pushrec_jax.jaxsetup import enable_compilation_cache
@@ -319,7 +548,12 @@ def main(argv=None) -> int:
     enable_compilation_cache()
 
     t0 = time.perf_counter()
-    if args.trace is not None:
+    if args.trace is not None and args.probe == "sagittal":
+        result = {"trace": trace_sagittal(args, cfg)}
+        if args.figure:
+            plot_sagittal(result["trace"], args.trace, args.directions[0],
+                          args.params or "default", args.figure)
+    elif args.trace is not None:
         traces, half_width = trace_lateral(args, cfg)
         result = {"trace": traces}
         if args.figure:
@@ -328,6 +562,8 @@ def main(argv=None) -> int:
     elif args.probe == "lateral":
         largest_ns, pattern = run_lateral(args, cfg)
         result = {"largest_ns": largest_ns, "survived": pattern}
+    elif args.first_step:
+        result = run_first_step(args, cfg)
     else:
         result = run_sagittal(args, cfg)
     result.update(probe=args.probe, table=args.params or "default", hold=args.hold, dt_s=cfg.sim.dt_s, magnitudes_ns=MAGNITUDES,

@@ -58,13 +58,54 @@ def test_rules_are_swapped_only_inside_their_block(probe):
     assert (walk._landing, walk.walk_step) == own
 
 
+def _action(x_capture):
+    from pushrec_jax.policy import Action
+
+    return Action(jnp.array([0.01, 0.0]), jnp.zeros(2), jnp.asarray(x_capture, jnp.float32))
+
+
+def test_first_step_replaces_only_the_step_fired_from_stop(probe):
+    own = lambda *a: _action(a[-1])   # noqa: E731  (the "table" asks for its last argument)
+    act = probe.first_step_act(own, 0.15)
+    fired = act(None, None, None, None, walk.STOP, None, [0.04, 0.02])
+    np.testing.assert_allclose(fired.x_capture, [0.15, 0.02])      # lateral part kept
+    np.testing.assert_allclose(fired.p_aux, [0.01, 0.0])
+    back = probe.first_step_act(own, -0.12)(None, None, None, None, walk.STOP, None,
+                                            [-0.03, 0.0])
+    np.testing.assert_allclose(back.x_capture, [-0.12, 0.0])
+    # No step asked for, a later step (walking), or 0 (the table's own): untouched.
+    for ws, x, c in ((walk.STOP, [0.0, 0.0], 0.15), (walk.SS, [0.04, 0.0], 0.15),
+                     (walk.DS1, [0.04, 0.0], 0.15), (walk.STOP, [0.04, 0.0], 0.0)):
+        out = probe.first_step_act(own, c)(None, None, None, None, ws, None, x)
+        np.testing.assert_allclose(out.x_capture, x)
+
+
+def test_first_step_is_swapped_only_inside_its_block(probe):
+    from pushrec_jax import policy
+
+    own = policy.act
+    with probe._FirstStep(0.1):
+        assert policy.act is not own
+    assert policy.act is own
+    with pytest.raises(RuntimeError), probe._FirstStep(0.1):
+        raise RuntimeError("a failed compile")
+    assert policy.act is own
+
+
 @pytest.mark.parametrize("argv, message", [
     (["lateral", "--clear", "0.3"], "need 0 < --clear < --max-width"),
     (["lateral", "--directions", "90,east"], "not a list of degrees"),
     (["lateral", "--directions", "90,nan"], "not finite"),
     (["lateral", "--trigger", "nan"], "--trigger must be >= 0"),
     (["lateral", "--params", "/no/such/table.npz"], "/no/such/table.npz"),
-    (["sagittal", "--trace", "2"], "--trace takes a positive impulse, with the lateral probe"),
+    (["sagittal", "--trace", "2"], "--trace with the sagittal probe needs --first-step"),
+    (["lateral", "--trace", "-1"], "--trace takes a positive impulse"),
+    (["lateral", "--first-step", "0.1"], "--first-step goes with the sagittal probe"),
+    (["sagittal", "--first-step", "0.1,far"], "not a list of metres"),
+    (["sagittal", "--first-step", "0.1,0"], "must be positive and finite"),
+    (["sagittal", "--first-step", "0.1", "--directions", "0,90"], "direction 90 has no sagittal"),
+    (["sagittal", "--first-step", "0.1", "--trace", "2", "--figure", "/no/such/a.png"],
+     "an existing folder"),
     (["lateral", "--set", "walk.nope=1"], "unknown config key 'walk.nope'"),
     (["lateral", "--figure", "reach.png"], "--figure reach.png: needs --trace"),
     (["lateral", "--trace", "2", "--figure", "/no/such/reach.png"], "an existing folder"),
