@@ -496,7 +496,7 @@ def trace_sagittal(args, cfg):
     import jax.numpy as jnp
     import numpy as np
 
-    from pushrec_jax import walk
+    from pushrec_jax import trial, walk
     from pushrec_jax.env import PushRecoveryEnv
 
     env = PushRecoveryEnv(cfg)
@@ -505,10 +505,8 @@ def trace_sagittal(args, cfg):
     rules = [0.0] + list(args.first_step)
     k = len(rules)
     sign = math.copysign(1.0, math.cos(d))
-    pushes = pushes_for(env, args.directions[:1])
-    one = jax.tree.map(lambda a: jnp.stack([a[0]] * k), pushes)
-    one = one._replace(impulse_ns=jnp.tile(jnp.asarray(
-        [[args.trace * math.cos(d), args.trace * math.sin(d)]], jnp.float32), (k, 1)))
+    push = trial.region_pushes(env, trial.Grid((args.directions[0],), (args.trace,)))
+    one = jax.tree.map(lambda a: jnp.concatenate([a] * k), push)     # the same push, k rules
     res, tr = _forced_trials(env, table, jnp.asarray([c * sign for c in rules], jnp.float32),
                              one)
     traces = {}
