@@ -1,0 +1,144 @@
+"""What the LIPM allows: the largest push an ideal controller of this robot could stop.
+
+The measured stability region (`trial.stability_region`) says what our controller does. This
+says what the linear inverted pendulum (paper eq. 1-2, the walk's own model) allows on the
+same feet, the same reach and the same step timing, so a target can be read against both.
+It is the N-step capturability of Koolen et al. (IJRR 2012) for N = 0 and 1, on our feet:
+
+- the push sets the CoM moving at v0 = J / M from where it stands, so the capture point
+  (paper eq. 6) starts at ξ0 = c0 + τ v0 (τ = sqrt(z0 / g)) and runs as ξ' = (ξ - p) / τ;
+- 0 steps: the ZMP p may be anywhere in the support polygon (both soles), and the push is
+  stopped iff ξ0 lies inside it (the ankle strategy at its best);
+- 1 step, as the walk's capture step from STOP (`walk.walk_step`): first `fire_s` (the time
+  the high level takes to fire the step) and DS1 (ph1 of `walk.capture_t_step_s`) with p in
+  both soles, then SS (ph2 - ph1 of it) with p in the stance sole, then the swing foot lands
+  within the walk's reach of the stance foot (`walk.capture_max_step_m` ahead or behind,
+  `capture_min_width_m` to `capture_max_width_m` out, never across); stopped iff ξ at
+  touchdown lies in the hull of the two soles.
+
+A constant p per phase loses nothing: ξ(t) = p + (ξ - p) e^{t/τ} for constant p, and any p(t)
+in a convex sole gives a point of the same set. The soles are boxes in the walk frame
+(standing, no yaw), so each reachable set of ξ is a box, and "ξ can reach the hull of sole A
+and sole A + d" is "the segment s d, 0 <= s <= 1, meets the box R - A" (a slab test).
+
+An upper bound for this robot and walk: it takes a perfect ZMP to the sole's edge, no foot
+tipping, no servo lag or torque limit, no angular momentum from a push above the CoM, and a
+landing exactly where planned. A pure NumPy model, no MJX: a region in milliseconds.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+
+class CaptureModel(NamedTuple):
+    """The numbers of the bound, SI units, walk frame at the standing pose."""
+
+    mass_kg: float
+    tau_s: float                 # LIPM time constant sqrt(z0 / g)
+    com_xy_m: np.ndarray         # (2,) standing CoM from the soles' midpoint
+    foot_y_m: float              # each sole point this far from the midline
+    sole_box_m: np.ndarray       # (3,) heel x, toe x, half-width, from the sole point
+    fire_s: float                # push to the step's start (the high level's delay)
+    ds_s: float                  # DS1 of a capture step: weight onto the stance foot
+    ss_s: float                  # SS of a capture step: the swing, up to touchdown
+    reach_m: np.ndarray          # (3,) max |dx| from the stance foot, min and max width
+
+
+def from_walk(params, fire_s: float = 0.0) -> CaptureModel:
+    """The model for a resolved `walk.WalkParams` (feet, CoM, τ, capture timing and reach)."""
+    t = float(params.capture_t_step)
+    return CaptureModel(
+        mass_kg=float(params.total_mass), tau_s=float(params.tau),
+        com_xy_m=np.asarray(params.com_offset, np.float64),
+        foot_y_m=float(params.foot_y),
+        sole_box_m=np.asarray(params.foot_edges, np.float64),
+        fire_s=float(fire_s), ds_s=float(params.ph1) * t,
+        ss_s=float(params.ph2 - params.ph1) * t,
+        reach_m=np.asarray(params.capture_reach, np.float64))
+
+
+def _sole(m: CaptureModel, y):
+    """Box (lo (2,), hi (2,)) of a sole whose sole point is at (0, y)."""
+    heel, toe, half = m.sole_box_m
+    return np.array([heel, y - half]), np.array([toe, y + half])
+
+
+def _run(lo, hi, p_lo, p_hi, dt, tau):
+    """Box of ξ after `dt` s from the box [lo, hi] with the ZMP anywhere in [p_lo, p_hi]."""
+    e = np.exp(dt / tau)
+    return e * lo - (e - 1.0) * p_hi, e * hi - (e - 1.0) * p_lo
+
+
+def _segment_meets_box(d, q_lo, q_hi):
+    """(..., K) whether the segment s * d (s in [0, 1], d (K, 2)) meets the box [q_lo, q_hi]
+    (..., 2): the slab test, axis by axis."""
+    d = d[None] if q_lo.ndim > 1 else d
+    q_lo, q_hi = q_lo[..., None, :], q_hi[..., None, :]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        a, b = q_lo / d, q_hi / d
+    inside = (q_lo <= 0.0) & (q_hi >= 0.0)      # d = 0 on an axis: s free iff 0 is in the slab
+    s_in = np.where(d != 0.0, np.minimum(a, b), np.where(inside, -np.inf, np.inf))
+    s_out = np.where(d != 0.0, np.maximum(a, b), np.where(inside, np.inf, -np.inf))
+    return np.maximum(s_in.max(-1), 0.0) <= np.minimum(s_out.min(-1), 1.0)
+
+
+def landings(m: CaptureModel, swing_side: float, n_x: int = 61, n_w: int = 23) -> np.ndarray:
+    """(n_x * n_w, 2) grid of landing points from the stance sole point within the walk's
+    reach, on the swing side (+1 left, -1 right)."""
+    dx = np.linspace(-m.reach_m[0], m.reach_m[0], n_x)
+    w = np.linspace(m.reach_m[1], m.reach_m[2], n_w)
+    x, y = np.meshgrid(dx, swing_side * w, indexing="ij")
+    return np.stack([x.ravel(), y.ravel()], -1)
+
+
+def captured(m: CaptureModel, impulse_ns, steps: int = 1) -> np.ndarray:
+    """(N,) bool: whether a push of `impulse_ns` (N, 2) N·s on the standing robot can be
+    stopped within `steps` (0 or 1) capture steps, in the LIPM."""
+    if steps not in (0, 1):
+        raise ValueError(f"steps must be 0 or 1, got {steps}")
+    j = np.atleast_2d(np.asarray(impulse_ns, np.float64))
+    xi0 = m.com_xy_m + m.tau_s * j / m.mass_kg                      # (N, 2)
+    both_lo, both_hi = _sole(m, 0.0)
+    both_lo[1], both_hi[1] = -m.foot_y_m - m.sole_box_m[2], m.foot_y_m + m.sole_box_m[2]
+    ok = np.all((xi0 >= both_lo) & (xi0 <= both_hi), axis=-1)
+    if steps == 0:
+        return ok
+    for stance_y, swing_side in ((m.foot_y_m, -1.0), (-m.foot_y_m, 1.0)):
+        lo, hi = _run(xi0, xi0, both_lo, both_hi, m.fire_s + m.ds_s, m.tau_s)
+        s_lo, s_hi = _sole(m, stance_y)
+        lo, hi = _run(lo, hi, s_lo, s_hi, m.ss_s, m.tau_s)
+        # Touchdown: ξ must reach the hull of the stance sole A and the landed one A + d,
+        # i.e. s d must meet R - A for some s in [0, 1].
+        meets = _segment_meets_box(landings(m, swing_side), lo - s_hi, hi - s_lo)
+        ok = ok | meets.any(-1)
+    return ok
+
+
+def region(m: CaptureModel, directions_deg, steps: int = 1, max_ns: float = 5.0,
+           resolution_ns: float = 0.01, coarse: int = 10):
+    """Largest push stopped along each direction (below the first one that is not) and the
+    polygon's area, as `trial.stability_region` scores a table: (radii (D,) N·s, area N²s²).
+
+    Magnitudes go up in steps of `coarse` x `resolution_ns`, then in steps of `resolution_ns`
+    across the first coarse step that fails (a gap narrower than a coarse step would be
+    missed; tests/test_capturability.py checks the walk's model against the fine scan)."""
+    from pushrec_jax import trial
+
+    d = np.radians(np.asarray(directions_deg, np.float64))
+    u = np.stack([np.cos(d), np.sin(d)], -1)                           # (D, 2)
+
+    def first_fall(mags):                                              # (D, K) -> radii (D,)
+        ok = captured(m, (mags[..., None] * u[:, None, :]).reshape(-1, 2), steps)
+        return trial.largest_survived(mags, ok.reshape(mags.shape))
+
+    step = coarse * resolution_ns
+    top = first_fall(np.broadcast_to(np.arange(1, int(np.ceil(max_ns / step)) + 1) * step,
+                                     (len(d), int(np.ceil(max_ns / step)))))
+    fine = top[:, None] + np.arange(1, coarse + 1) * resolution_ns     # (D, coarse)
+    radii = np.where(top + step <= max_ns + 1e-9,
+                     np.maximum(first_fall(np.minimum(fine, max_ns)), top), top)
+    radii = np.round(radii / resolution_ns) * resolution_ns
+    return radii, float(trial.region_area(directions_deg, radii))

@@ -1,0 +1,208 @@
+"""capturability.py and experiments/capture_bound.py: the LIPM bound on the standing region
+against closed forms and a brute-force ZMP search (NumPy only, no MJX)."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+from conftest import load_script
+
+from pushrec_jax import capturability as cb
+from pushrec_jax import config, walk
+
+DIRS = [22.5 * i for i in range(16)]
+
+
+@pytest.fixture(scope="module")
+def model(spec):
+    return cb.from_walk(walk.walk_params(config.WalkConfig(), spec), fire_s=0.05)
+
+
+def test_model_reads_the_walk_and_the_robot(model, spec):
+    assert model.mass_kg == pytest.approx(spec.total_mass_kg)
+    assert model.tau_s == pytest.approx(math.sqrt(spec.com_height_m / 9.81), rel=1e-5)
+    heel, toe, half = model.sole_box_m
+    assert toe - heel == pytest.approx(spec.foot_size_m[0]) and half == pytest.approx(
+        spec.foot_size_m[1] / 2)
+    w = config.WalkConfig()
+    assert model.ds_s + model.ss_s == pytest.approx((w.ph2 * w.capture_t_step_s), rel=1e-5)
+    assert model.reach_m == pytest.approx([w.capture_max_step_m, w.capture_min_width_m,
+                                           w.capture_max_width_m])
+
+
+def test_no_step_is_the_capture_point_inside_both_soles(model):
+    """J = M (edge - c0) / τ along each axis (paper eq. 6: ξ = c + τ v)."""
+    heel, toe, half = model.sole_box_m
+    k = model.mass_kg / model.tau_s
+    r, _ = cb.region(model, DIRS, steps=0, resolution_ns=0.001)
+    assert r[0] == pytest.approx(k * (toe - model.com_xy_m[0]), abs=0.002)      # from behind
+    assert r[8] == pytest.approx(k * (model.com_xy_m[0] - heel), abs=0.002)      # from ahead
+    assert r[4] == pytest.approx(k * (model.foot_y_m + half), abs=0.002)         # sideways
+    assert r[12] == pytest.approx(r[4], abs=0.002)
+
+
+def test_one_step_from_behind_matches_its_closed_form(model):
+    """Straight from behind the best is the ZMP at the toe throughout and the longest step:
+    ξ(T) = toe + (ξ0 - toe) e^{T/τ} must reach toe + reach, T = fire + DS1 + SS."""
+    heel, toe, _ = model.sole_box_m
+    t = model.fire_s + model.ds_s + model.ss_s
+    j = model.mass_kg / model.tau_s * (toe + model.reach_m[0] * math.exp(-t / model.tau_s)
+                                       - model.com_xy_m[0])
+    r, _ = cb.region(model, [0.0, 120.0, 240.0], steps=1, resolution_ns=0.001)
+    assert r[0] == pytest.approx(j, abs=0.002)
+    assert cb.captured(model, [[j - 0.005, 0.0]]).all()
+    assert not cb.captured(model, [[j + 0.005, 0.0]]).any()
+
+
+def brute_force_one_step(m, impulse, n=7):
+    """ξ through constant ZMPs on a grid of each phase's box and every landing of a grid,
+    the touchdown ξ tested against the two soles' hull, edge by edge (no slab test)."""
+    xi0 = m.com_xy_m + m.tau_s * np.asarray(impulse) / m.mass_kg
+    heel, toe, half = m.sole_box_m
+    e1, e2 = np.exp((m.fire_s + m.ds_s) / m.tau_s), np.exp(m.ss_s / m.tau_s)
+    fy = m.foot_y_m
+    g = np.linspace(0.0, 1.0, n)
+    gx, gy = [a.ravel() for a in np.meshgrid(g, g)]
+    both = np.stack([heel + gx * (toe - heel), -fy - half + gy * (2 * fy + 2 * half)], -1)
+    xi1 = both + (xi0 - both) * e1                                         # (n^2, 2)
+    for stance_y, side in ((fy, -1.0), (-fy, 1.0)):
+        sole = np.stack([heel + gx * (toe - heel), stance_y - half + gy * 2 * half], -1)
+        xi2 = (sole[None] + (xi1[:, None] - sole[None]) * e2).reshape(-1, 2)   # (n^4, 2)
+        corners = np.array([[x, y] for x in (heel, toe)
+                            for y in (stance_y - half, stance_y + half)])
+        for d in cb.landings(m, side, 13, 5):
+            if in_hull(xi2, np.concatenate([corners, corners + d])).any():
+                return True
+    return False
+
+
+def in_hull(x, pts):
+    """(N,) whether each row of x lies in the convex hull of pts (monotone chain, then the
+    side of every edge)."""
+    pts = sorted(map(tuple, pts))
+
+    def cross(o, a, b):
+        return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+
+    def half(points):
+        h = []
+        for q in points:
+            while len(h) >= 2 and cross(h[-2], h[-1], q) <= 0:
+                h.pop()
+            h.append(q)
+        return h[:-1]
+
+    hull = np.array(half(pts) + half(pts[::-1]))            # counter-clockwise
+    a, b = hull, np.roll(hull, -1, axis=0)
+    side = ((b[:, 0] - a[:, 0]) * (x[:, None, 1] - a[:, 1])
+            - (b[:, 1] - a[:, 1]) * (x[:, None, 0] - a[:, 0]))
+    return np.all(side >= -1e-12, axis=-1)
+
+
+@pytest.mark.parametrize("direction", [0.0, 45.0, 157.5, 202.5])
+def test_one_step_agrees_with_a_brute_force_search(model, direction):
+    """Just inside the bound a coarse search finds a capture; a little outside none does."""
+    r, _ = cb.region(model, [direction, direction + 120.0, direction + 240.0], steps=1,
+                     resolution_ns=0.01)
+    u = np.array([math.cos(math.radians(direction)), math.sin(math.radians(direction))])
+    assert not brute_force_one_step(model, (r[0] + 0.05) * u)
+    assert brute_force_one_step(model, (r[0] - 0.15) * u)
+
+
+def test_coarse_then_fine_is_the_fine_scan(model):
+    fine, a_fine = cb.region(model, DIRS, steps=1, max_ns=3.5, coarse=1)
+    fast, a_fast = cb.region(model, DIRS, steps=1, max_ns=3.5)
+    np.testing.assert_allclose(fast, fine, atol=1e-9)
+    assert a_fast == pytest.approx(a_fine)
+
+
+def test_the_bound_moves_the_right_way(model):
+    r0, a0 = cb.region(model, DIRS, steps=0)
+    r1, a1 = cb.region(model, DIRS, steps=1)
+    assert np.all(r1 >= r0) and a1 > a0
+    far = model._replace(reach_m=model.reach_m * np.array([1.5, 1.0, 1.5]))
+    late = model._replace(fire_s=model.fire_s + 0.05)
+    rf, af = cb.region(far, DIRS, steps=1)
+    rl, al = cb.region(late, DIRS, steps=1)
+    assert np.all(rf >= r1) and af > a1
+    assert np.all(rl <= r1) and al < a1
+    with pytest.raises(ValueError, match="steps must be 0 or 1"):
+        cb.captured(model, [[1.0, 0.0]], steps=2)
+
+
+def test_segment_meets_box():
+    d = np.array([[1.0, 0.0], [0.0, 1.0], [1.0, 1.0], [0.0, 0.0]])
+    lo, hi = np.array([0.5, -0.1]), np.array([2.0, 0.1])   # on the +x axis, from x = 0.5
+    assert cb._segment_meets_box(d, lo, hi).tolist() == [True, False, False, False]
+    lo, hi = np.array([-0.1, -0.1]), np.array([0.1, 0.1])  # around the start: every segment
+    assert cb._segment_meets_box(d, lo, hi).tolist() == [True] * 4
+    lo, hi = np.array([[1.5, -0.1]]), np.array([[2.0, 0.1]])   # beyond the segment's end
+    assert cb._segment_meets_box(d, lo, hi).tolist() == [[False] * 4]
+
+
+@pytest.fixture(scope="module")
+def script():
+    return load_script("capture_bound")
+
+
+def test_script_reports_bounds_measured_and_target(script, tmp_path, capsys):
+    # one stability_region.py line with --against none, one more under a name of its own
+    (tmp_path / "merged.json").write_text(json.dumps(
+        {"table": "x.npz", "walk": "stop", "directions_deg": DIRS,
+         "max_impulse_ns": [1.25] * 16, "against": {"none": {"max_impulse_ns": [1.0] * 16}}}))
+    (tmp_path / "other.json").write_text(json.dumps(
+        {"table": "default", "walk": "stop", "directions_deg": DIRS,
+         "max_impulse_ns": [1.5] * 8 + [1.0] * 8}))
+    fig = tmp_path / "bound.png"
+    assert script.main(["--json", "--fire-s", "0.05", "--measured",
+                        f"merged={tmp_path / 'merged.json'}", "--measured",
+                        str(tmp_path / "other.json"), "--figure", str(fig)]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert list(out["measured"]) == ["merged", "none", "default"]
+    area = 8 * math.sin(math.radians(22.5))          # 16 triangles of 1/2 sin(22.5) r^2
+    assert out["measured"]["none"]["area_ns2"] == pytest.approx(area, abs=1e-3)
+    assert out["target_ns2"] == pytest.approx(2 * area, abs=2e-3)
+    one = out["bound"]["one step"]["area_ns2"]
+    assert out["measured"]["merged"]["share_of_bound"]["one step"] == pytest.approx(
+        1.5625 * area / one, abs=1e-3)
+    assert out["bound"]["one step"]["area_ns2"] > out["bound"]["no step"]["area_ns2"]
+    assert fig.stat().st_size > 10_000
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--fire-s", "-0.1"], "--fire-s must be >= 0"),
+    (["--directions", "2"], "--directions must be at least 3"),
+    (["--resolution", "0"], "need 0 < --resolution"),
+    (["--measured", "none="], "--measured takes [NAME=]PATH.json"),
+    (["--measured", "none=/no/such.json"], "no such file /no/such.json"),
+    (["--set", "walk.no_such=1"], "no_such"),
+    (["--figure", "/no/such/dir/f.png"], "no such folder"),
+])
+def test_script_bad_input_one_line_exit_2(script, argv, message, capsys):
+    with pytest.raises(SystemExit) as e:
+        script.main(argv)
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1
+
+
+def test_script_refuses_a_measured_region_it_cannot_compare(script, tmp_path, capsys):
+    line = {"table": "none", "walk": "stop", "directions_deg": DIRS,
+            "max_impulse_ns": [1.0] * 16}
+    bad = {"other.json": dict(line, directions_deg=[0.0, 120.0, 240.0]),
+           "walking.json": dict(line, walk="forward"),
+           "junk.json": {"area_ns2": 3.0},
+           "short.json": dict(line, against={"default": {"max_impulse_ns": [1.0] * 3}})}
+    for name, body in bad.items():
+        (tmp_path / name).write_text(json.dumps(body))
+    (tmp_path / "none.json").write_text(json.dumps(line))
+    for argv, message in (
+            ([str(tmp_path / "other.json")], "are not the 16 of --directions"),
+            ([str(tmp_path / "walking.json")], "for a standing robot"),
+            ([str(tmp_path / "junk.json")], "is not a stability_region.py --json line"),
+            ([str(tmp_path / "short.json")], "radii for other directions"),
+            ([str(tmp_path / "none.json")] * 2, "'none' given twice")):
+        with pytest.raises(SystemExit) as e:
+            script.main([a for p in argv for a in ("--measured", p)])
+        assert e.value.code == 2 and message in capsys.readouterr().err
