@@ -177,6 +177,7 @@ def test_script_reports_bounds_measured_and_target(script, tmp_path, capsys):
     (["--measured", "none="], "--measured takes [NAME=]PATH.json"),
     (["--measured", "none=/no/such.json"], "no such file /no/such.json"),
     (["--set", "walk.no_such=1"], "no_such"),
+    (["--params", "/no/such.npz"], "/no/such.npz: no such file"),
     (["--figure", "/no/such/dir/f.png"], "no such folder"),
 ])
 def test_script_bad_input_one_line_exit_2(script, argv, message, capsys):
