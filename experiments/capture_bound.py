@@ -143,43 +143,35 @@ def main(argv=None) -> int:
 
 
 def plot(directions, bounds, measured, target_ns2, path):
+    """The measured regions as `evaluate.plot_regions` draws them, the bounds as lines over
+    them, and the target's area as a circle for scale."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import numpy as np
 
-    a = np.radians(np.asarray(directions + directions[:1]))
+    from pushrec_jax import evaluate, trial
+
+    d = np.asarray(directions)
     fig, ax = plt.subplots(figsize=(5.6, 5.6))
-    styles = {"no step": ("0.45", "--"), "one step": ("k", "-")}
-    for name, b in bounds.items():
+    evaluate.plot_regions(
+        {name: trial.Region(d, np.asarray([m["max_impulse_ns"]]), np.asarray([m["area_ns2"]]),
+                            None, None) for name, m in measured.items()},
+        ax=ax, title="Standing: the LIPM's bound against measured regions")
+    a = np.radians(np.concatenate([d, d[:1]]))
+    for (name, b), (colour, ls) in zip(bounds.items(), (("0.45", "--"), ("k", "-"))):
         r = np.asarray(b["max_impulse_ns"] + b["max_impulse_ns"][:1])
-        colour, ls = styles[name]
         ax.plot(r * np.cos(a), r * np.sin(a), ls, color=colour, lw=1.5,
                 label=f"LIPM bound, {name}: {b['area_ns2']:.2f} N²s²")
-    for (name, m), colour in zip(measured.items(), ("tab:red", "tab:blue", "tab:green",
-                                                    "tab:purple", "tab:orange")):
-        r = np.asarray(m["max_impulse_ns"] + m["max_impulse_ns"][:1])
-        ax.fill(r * np.cos(a), r * np.sin(a), color=colour, alpha=0.15)
-        ax.plot(r * np.cos(a), r * np.sin(a), "-o", color=colour, ms=3,
-                label=f"measured, {name}: {m['area_ns2']:.2f} N²s²")
     if target_ns2:
-        # The circle of the target's area, for scale (a target region of any shape would do).
-        rc = np.sqrt(target_ns2 / np.pi)
-        t = np.linspace(0, 2 * np.pi, 200)
+        rc, t = np.sqrt(target_ns2 / np.pi), np.linspace(0, 2 * np.pi, 200)
         ax.plot(rc * np.cos(t), rc * np.sin(t), ":", color="tab:red", lw=1,
                 label=f"2x none's area ({target_ns2:.2f} N²s²) as a circle")
     lim = 1.1 * max(max(b["max_impulse_ns"]) for b in bounds.values())
     ax.set_xlim(-lim, lim)
     ax.set_ylim(-lim, lim)
-    ax.set_aspect("equal")
-    ax.axhline(0, color="k", lw=0.5)
-    ax.axvline(0, color="k", lw=0.5)
-    ax.set_xlabel("J_x (N·s), + = push from behind")
-    ax.set_ylabel("J_y (N·s), + = push toward the left")
-    ax.set_title("Standing: the LIPM's bound against measured regions")
     ax.legend(loc="lower left", fontsize=7)
-    ax.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)

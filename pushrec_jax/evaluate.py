@@ -65,8 +65,14 @@ def plot_regions(regions: dict, path: str | os.PathLike | None = None, title: st
     if own:
         fig, ax = plt.subplots(figsize=(5.2, 5.2))
     rmax = 0.1
+    # A region without a colour of its own takes the next free one of the cycle, the same
+    # for its fill and its line.
+    taken = {matplotlib.colors.to_hex(c) for c in COLOURS.values()}
+    free = iter(h for h in map(matplotlib.colors.to_hex,
+                               plt.rcParams["axes.prop_cycle"].by_key()["color"])
+                if h not in taken)
     for name, reg in regions.items():
-        c = COLOURS.get(name)
+        c = COLOURS.get(name) or next(free, None)
         n_ph = reg.max_impulse_ns.shape[0]
         area = float(np.mean(reg.area_ns2))
         label = f"{name}: {area:.2f} N²s²" + (f" (mean of {n_ph} phases)" if n_ph > 1 else "")
