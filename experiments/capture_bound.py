@@ -6,6 +6,8 @@
         --against none,default --json > merged.json
     python experiments/capture_bound.py --measured merged=merged.json \
         --figure docs/figures/capture_bound.png
+    python experiments/capture_bound.py --fire-s 0.04 --shed-from assets/tables/merged.npz \
+        --measured merged=merged.json --figure docs/figures/capture_bound.png --json
 
 `pushrec_jax.capturability`: for each direction the largest push whose capture point the
 linear inverted pendulum can bring inside the support polygon, with no step (ZMP anywhere in
@@ -13,6 +15,20 @@ both soles: the ankle strategy at its best) and with one capture step from STOP 
 timing and reach (`walk.capture_t_step_s`, ph1, ph2, `walk.capture_max_step_m`, the widths),
 `--fire-s` after the push. The walk's numbers come from the default config, an export's
 (`--params`) and `--set`. NumPy only, no MJX: a second or two.
+
+`--shed-from none|default|PATH.npz` adds the bound with the push's angular momentum (the
+push lands on the torso, above the CoM: `capturability` module docstring). That table (an
+export's under its own config, which then also gives the walk unless `--params` does) is
+pushed standing in MuJoCo C (`--shed-dt`) at each magnitude of `--shed-ns` from each
+direction. The runs give the standing CoM (under that table: its p_aux moves it), the
+angular momentum per N·s about the CoM and κ, the share of it the robot sheds through its
+feet, weighted by e^{-t/τ}. κ falls as the push grows, so each direction takes the κ of its
+largest push below the first fall, the one nearest its limit. The bounds `no step, shed` and
+`one step, shed` take that CoM and those κ. A direction whose smallest push fell gives no κ
+of its own: it takes the smallest of the others (the loosest). With a target (below),
+`shed_for_target` is the κ, all directions alike, at which the one-step bound's area is the
+target's: a controller has to shed less than that for the target to lie inside. A MuJoCo C
+trial takes a second or two; the walk's JAX tick compiles once.
 
 `--measured [NAME=]PATH.json` puts measured regions (the JSON line of `stability_region.py
 --walk stop --json`, on the same directions: its table, under NAME if given, and each of its
@@ -23,6 +39,7 @@ issue's target, twice the area of the one named `none`.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
@@ -43,11 +60,20 @@ def parse(argv):
     p.add_argument("--resolution", type=float, default=0.01, help="N·s")
     p.add_argument("--max-ns", type=float, default=5.0)
     p.add_argument("--measured", action="append", default=[], metavar="[NAME=]PATH.json")
+    p.add_argument("--shed-from", default=None, metavar="none|default|PATH.npz",
+                   help="measure the push's angular momentum and its shedding on this table "
+                        "in MuJoCo C, and add the bounds with it")
+    p.add_argument("--shed-ns", default="1.2,1.4,1.6,1.8,2.0", metavar="J,J",
+                   help="the pushes each direction gets for --shed-from, N·s, rising")
+    p.add_argument("--shed-dt", type=float, default=0.0005,
+                   help="MuJoCo C time step for --shed-from, s")
     p.add_argument("--figure", default=None, metavar="PATH.png")
     p.add_argument("--set", action="append", default=[], metavar="a.b=value")
     p.add_argument("--json", action="store_true")
     args = p.parse_args(argv)
     try:
+        if args.shed_from not in (None, "none", "default") and args.params is None:
+            args.params = args.shed_from          # the table's own walk
         cfg = config_lib.Config()
         if args.params:
             cfg = config_lib.from_dict(config_lib.Config, export.load(args.params).config)
@@ -70,9 +96,31 @@ def parse(argv):
         args.measured = measured
         if args.figure and not Path(args.figure).parent.is_dir():
             raise ConfigError(f"--figure {args.figure}: no such folder")
+        shed_cfg = None
+        if args.shed_from is not None:
+            try:
+                ladder = [float(x) for x in args.shed_ns.split(",")]
+            except ValueError:
+                raise ConfigError(f"--shed-ns takes numbers J,J,..., got {args.shed_ns!r}") \
+                    from None
+            if not ladder or not all(b > a for a, b in zip([0.0] + ladder, ladder)):
+                raise ConfigError(f"--shed-ns must rise from above 0, got {args.shed_ns!r}")
+            args.shed_ns = ladder
+            if not args.shed_dt > 0.0:
+                raise ConfigError(f"--shed-dt must be > 0, got {args.shed_dt}")
+            if args.shed_from not in ("none", "default"):
+                ex = export.load(args.shed_from)
+                if ex.policy_kind != "table":
+                    raise ConfigError(f"--shed-from {args.shed_from}: a {ex.policy_kind} "
+                                      "export; the runtime here takes a table")
+            shed_cfg = dataclasses.replace(
+                cfg, env=dataclasses.replace(cfg.env, walk="stop"),
+                sim=dataclasses.replace(cfg.sim, dt_s=args.shed_dt),
+                randomize=dataclasses.replace(cfg.randomize, enabled=False))
+            shed_cfg.validate()
     except (ConfigError, export.ExportError) as err:
         p.exit(2, f"capture_bound: {err}\n")
-    return args, cfg, directions
+    return args, cfg, directions, shed_cfg
 
 
 def read_measured(text, directions):
@@ -105,19 +153,26 @@ def read_measured(text, directions):
 
 
 def main(argv=None) -> int:
-    args, cfg, directions = parse(sys.argv[1:] if argv is None else argv)
+    args, cfg, directions, shed_cfg = parse(sys.argv[1:] if argv is None else argv)
     from pushrec_jax import capturability, trial, walk
     from pushrec_jax import robot as robot_lib
 
     t0 = time.perf_counter()
     model = capturability.from_walk(walk.walk_params(cfg.walk, robot_lib.load().spec),
                                     args.fire_s)
-    bounds = {}
-    for steps, name in ((0, "no step"), (1, "one step")):
-        radii, area = capturability.region(model, directions, steps, args.max_ns,
-                                           args.resolution)
-        bounds[name] = {"area_ns2": round(area, 3),
-                        "max_impulse_ns": [round(float(r), 3) for r in radii]}
+    bounds, shed = {}, None
+
+    def add_bounds(m, suffix="", per_direction=None):
+        for steps, name in ((0, "no step"), (1, "one step")):
+            radii, area = capturability.region(m, directions, steps, args.max_ns,
+                                               args.resolution, shed=per_direction)
+            bounds[name + suffix] = {"area_ns2": round(area, 3),
+                                     "max_impulse_ns": [round(float(r), 3) for r in radii]}
+
+    add_bounds(model)
+    if shed_cfg is not None:
+        shed, model_shed = measure(args, shed_cfg, model, directions)
+        add_bounds(model_shed, ", shed", shed["kappa"])
     measured = {}
     for name, radii in args.measured.items():
         area = float(trial.region_area(directions, radii))
@@ -128,8 +183,14 @@ def main(argv=None) -> int:
               "capture_step_s": {"ds": round(model.ds_s, 4), "ss": round(model.ss_s, 4)},
               "reach_m": [round(float(r), 4) for r in model.reach_m],
               "bound": bounds, "measured": measured}
+    if shed is not None:
+        report["shed"] = shed
     if "none" in measured:
         report["target_ns2"] = round(2.0 * measured["none"]["area_ns2"], 3)
+        if shed is not None:
+            k = capturability.shed_for_area(model_shed, directions, report["target_ns2"],
+                                            max_ns=args.max_ns, resolution_ns=args.resolution)
+            report["shed_for_target"] = None if k is None else round(k, 3)
     if args.figure:
         plot(directions, bounds, measured, report.get("target_ns2"), args.figure)
         report["figure"] = args.figure
@@ -140,6 +201,50 @@ def main(argv=None) -> int:
         for name, b in {**bounds, **measured}.items():
             print(f"{name}: {b['area_ns2']:.2f} N^2 s^2, radii {b['max_impulse_ns']}")
     return 0
+
+
+def measure(args, shed_cfg, model, directions):
+    """κ per direction, the lever and the standing CoM of `--shed-from` in MuJoCo C: the
+    report's `shed` and the model with that CoM and lever."""
+    import numpy as np
+
+    from pushrec_jax import capturability, evaluate, runtime
+    from pushrec_jax import robot as robot_lib
+
+    robot = robot_lib.load(dt_s=shed_cfg.sim.dt_s)
+    controller = None
+    if args.shed_from == "default":
+        table, _ = evaluate.named_table("default", shed_cfg.table, robot)
+        controller = evaluate.table_controller(shed_cfg, robot, table)
+    elif args.shed_from != "none":
+        controller = runtime.Controller.load(args.shed_from, robot)
+    a = np.radians(directions)
+    u = np.stack([np.cos(a), np.sin(a)], -1)                              # (D, 2)
+    ladder = np.asarray(args.shed_ns)
+    pushes = (ladder[None, :, None] * u[:, None, :]).reshape(-1, 2)       # (D * K, 2)
+    r = capturability.measure_shed(shed_cfg, controller, pushes, robot, model.tau_s)
+    fell = r.fell.reshape(len(directions), len(ladder))
+    measured_k = r.shed.reshape(fell.shape)
+    # each direction's largest push below its first fall (-1: its smallest fell)
+    last = np.where(fell.any(1), fell.argmax(1), len(ladder)) - 1
+    stood = last >= 0
+    if not stood.any():
+        raise SystemExit(f"capture_bound: every direction fell at {ladder[0]} N·s; start "
+                         "--shed-ns lower")
+    own = measured_k[np.arange(len(directions)), np.maximum(last, 0)]
+    kappa = np.where(stood, own, own[stood].min())
+    lever = float(np.median(r.lever_m))
+    report = {"from": args.shed_from, "ladder_ns": list(args.shed_ns),
+              "dt_s": shed_cfg.sim.dt_s,
+              "kappa": [round(float(k), 3) for k in kappa],
+              "kappa_at_ns": [float(ladder[i]) if i >= 0 else None for i in last],
+              "kappa_measured": [[round(float(k), 3) for k in row] for row in measured_k],
+              "fell": [[bool(f) for f in row] for row in fell],
+              "lever_m": round(lever, 4),
+              "com_xy_m": [round(float(c), 4) for c in r.com_xy_m],
+              "com_xy_m_walk_model": [round(float(c), 4) for c in model.com_xy_m]}
+    return report, model._replace(com_xy_m=np.asarray(r.com_xy_m, np.float64),
+                                  push_lever_m=lever)
 
 
 def plot(directions, bounds, measured, target_ns2, path):
@@ -154,13 +259,14 @@ def plot(directions, bounds, measured, target_ns2, path):
     from pushrec_jax import evaluate, trial
 
     d = np.asarray(directions)
-    fig, ax = plt.subplots(figsize=(5.6, 5.6))
+    fig, ax = plt.subplots(figsize=(5.6, 7.2))
     evaluate.plot_regions(
         {name: trial.Region(d, np.asarray([m["max_impulse_ns"]]), np.asarray([m["area_ns2"]]),
                             None, None) for name, m in measured.items()},
         ax=ax, title="Standing: the LIPM's bound against measured regions")
     a = np.radians(np.concatenate([d, d[:1]]))
-    for (name, b), (colour, ls) in zip(bounds.items(), (("0.45", "--"), ("k", "-"))):
+    styles = (("0.45", "--"), ("k", "-"), ("tab:purple", ":"), ("tab:purple", "-."))
+    for (name, b), (colour, ls) in zip(bounds.items(), styles):
         r = np.asarray(b["max_impulse_ns"] + b["max_impulse_ns"][:1])
         ax.plot(r * np.cos(a), r * np.sin(a), ls, color=colour, lw=1.5,
                 label=f"LIPM bound, {name}: {b['area_ns2']:.2f} N²s²")
@@ -171,7 +277,7 @@ def plot(directions, bounds, measured, target_ns2, path):
     lim = 1.1 * max(max(b["max_impulse_ns"]) for b in bounds.values())
     ax.set_xlim(-lim, lim)
     ax.set_ylim(-lim, lim)
-    ax.legend(loc="lower left", fontsize=7)
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.11), ncol=2, fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)

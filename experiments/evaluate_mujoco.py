@@ -24,9 +24,7 @@ import argparse
 import dataclasses
 import json
 import sys
-import tempfile
 import time
-from pathlib import Path
 
 REFERENCES = ("none", "default")
 
@@ -80,12 +78,10 @@ def parse(argv):
 
 def reference_controller(cfg, robot, table):
     """The robot runtime for a reference table (`none`, `default`), through the same export
-    file a trained table would come in."""
-    from pushrec_jax import export, runtime
+    file a trained table would come in (`evaluate.table_controller`)."""
+    from pushrec_jax import evaluate
 
-    with tempfile.TemporaryDirectory() as d:
-        path = export.save(Path(d) / "reference.npz", cfg, robot, table)
-        return runtime.Controller.load(path, robot)
+    return evaluate.table_controller(cfg, robot, table)
 
 
 def main(argv=None) -> int:

@@ -21,9 +21,23 @@ in a convex sole gives a point of the same set. The soles are boxes in the walk 
 (standing, no yaw), so each reachable set of ξ is a box, and "ξ can reach the hull of sole A
 and sole A + d" is "the segment s d, 0 <= s <= 1, meets the box R - A" (a slab test).
 
-An upper bound for this robot and walk: it takes a perfect ZMP to the sole's edge, no foot
-tipping, no servo lag or torque limit, no angular momentum from a push above the CoM, and a
-landing exactly where planned. A pure NumPy model, no MJX: a region in milliseconds.
+With `push_lever_m` = `shed` = 0 it is an upper bound for this robot and walk: it takes a
+perfect ZMP to the sole's edge, no foot tipping, no servo lag or torque limit, no angular
+momentum from a push above the CoM, and a landing exactly where planned.
+
+**The push's angular momentum.** The push lands on the torso, h = `push_lever_m` above the
+CoM, so it also gives the body L0 = h J of angular momentum about the CoM (centroidal, about
+the axis across the push). With it the capture point runs as ξ' = (ξ - p)/τ - L'/(M g τ)
+(the ZMP equation M ẍ z = M g (x - p) - L', z = g τ²), and a bounded ξ needs
+
+    ξ0 + κ L0 / (M g τ) = ∫ p(t) e^{-t/τ} dt / τ,   κ = 1 - ∫ L(t)/L0 e^{-t/τ} dt / τ,
+
+for a given history L(t) (by parts, L(∞) = 0). κ = `shed` is the share of L0 the robot takes
+out through its feet, weighted by e^{-t/τ}: 0 if it held the angular momentum for good (the
+LIPM above), 1 if it shed it at once; L = L0 e^{-t/T} gives τ / (τ + T). So the bound with
+shedding is the LIPM's with ξ0 moved out by κ h J / (M g τ), i.e. J scaled by 1 + κ h / z.
+κ is a property of the controller, not of the robot: `measure_shed` measures it, with h and
+the standing CoM, in MuJoCo C. A pure NumPy model, no MJX: a region in milliseconds.
 """
 
 from __future__ import annotations
@@ -31,6 +45,8 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
+
+GRAVITY = 9.81          # m/s², as the walk's τ = sqrt(z0 / g) (walk.walk_params)
 
 
 class CaptureModel(NamedTuple):
@@ -45,10 +61,13 @@ class CaptureModel(NamedTuple):
     ds_s: float                  # DS1 of a capture step: weight onto the stance foot
     ss_s: float                  # SS of a capture step: the swing, up to touchdown
     reach_m: np.ndarray          # (3,) max |dx| from the stance foot, min and max width
+    push_lever_m: float = 0.0    # h: the push's angular momentum about the CoM per N·s, m
+    shed: float = 0.0            # κ: the share of it shed through the feet (module docstring)
 
 
 def from_walk(params, fire_s: float = 0.0) -> CaptureModel:
-    """The model for a resolved `walk.WalkParams` (feet, CoM, τ, capture timing and reach)."""
+    """The model for a resolved `walk.WalkParams` (feet, CoM, τ, capture timing and reach),
+    with the push's angular momentum left out (the LIPM)."""
     t = float(params.capture_t_step)
     return CaptureModel(
         mass_kg=float(params.total_mass), tau_s=float(params.tau),
@@ -100,7 +119,8 @@ def captured(m: CaptureModel, impulse_ns, steps: int = 1) -> np.ndarray:
     if steps not in (0, 1):
         raise ValueError(f"steps must be 0 or 1, got {steps}")
     j = np.atleast_2d(np.asarray(impulse_ns, np.float64))
-    xi0 = m.com_xy_m + m.tau_s * j / m.mass_kg                      # (N, 2)
+    z = GRAVITY * m.tau_s ** 2
+    xi0 = m.com_xy_m + m.tau_s * j / m.mass_kg * (1.0 + m.shed * m.push_lever_m / z)  # (N, 2)
     both_lo, both_hi = _sole(m, 0.0)
     both_lo[1], both_hi[1] = -m.foot_y_m - m.sole_box_m[2], m.foot_y_m + m.sole_box_m[2]
     ok = np.all((xi0 >= both_lo) & (xi0 <= both_hi), axis=-1)
@@ -118,15 +138,21 @@ def captured(m: CaptureModel, impulse_ns, steps: int = 1) -> np.ndarray:
 
 
 def region(m: CaptureModel, directions_deg, steps: int = 1, max_ns: float = 5.0,
-           resolution_ns: float = 0.01, coarse: int = 10):
+           resolution_ns: float = 0.01, coarse: int = 10, shed=None):
     """Largest push stopped along each direction (below the first one that is not) and the
     polygon's area, as `trial.stability_region` scores a table: (radii (D,) N·s, area N²s²).
+    `shed` (D,), if given, is κ direction by direction (`measure_shed`), in place of m.shed.
 
     Magnitudes go up in steps of `coarse` x `resolution_ns`, then in steps of `resolution_ns`
     across the first coarse step that fails (a gap narrower than a coarse step would be
     missed; tests/test_capturability.py checks the walk's model against the fine scan)."""
     from pushrec_jax import trial
 
+    if shed is not None:
+        shed = np.broadcast_to(np.asarray(shed, np.float64), (len(directions_deg),))
+        radii = np.array([region(m._replace(shed=float(k)), [a], steps, max_ns, resolution_ns,
+                                 coarse)[0][0] for a, k in zip(directions_deg, shed)])
+        return radii, float(trial.region_area(directions_deg, radii))
     d = np.radians(np.asarray(directions_deg, np.float64))
     u = np.stack([np.cos(d), np.sin(d)], -1)                           # (D, 2)
 
@@ -142,3 +168,80 @@ def region(m: CaptureModel, directions_deg, steps: int = 1, max_ns: float = 5.0,
                      np.maximum(first_fall(np.minimum(fine, max_ns)), top), top)
     radii = np.round(radii / resolution_ns) * resolution_ns
     return radii, float(trial.region_area(directions_deg, radii))
+
+
+def shed_fraction(t_s, l_rel, tau_s: float) -> float:
+    """κ = 1 - ∫ L(t)/L0 e^{-t/τ} dt / τ from samples of L/L0 at times t (from the push,
+    trapezoids); the record is taken as held at its last value after its end."""
+    t, rel = np.asarray(t_s, np.float64), np.asarray(l_rel, np.float64)
+    f = rel * np.exp(-t / tau_s) / tau_s
+    held = np.sum(0.5 * (f[1:] + f[:-1]) * np.diff(t)) + rel[-1] * np.exp(-t[-1] / tau_s)
+    return float(1.0 - held)
+
+
+class ShedReading(NamedTuple):
+    """`measure_shed`: per push, what the robot did with the push's angular momentum."""
+
+    shed: np.ndarray        # (N,) κ (module docstring), over the trial after the push
+    lever_m: np.ndarray     # (N,) L0 / |J|: the angular momentum about the CoM just after it
+    com_xy_m: np.ndarray    # (2,) the standing CoM from the soles' midpoint, before the push
+    fell: np.ndarray        # (N,) bool
+
+
+def measure_shed(cfg, controller, pushes_ns, robot=None, tau_s: float | None = None) -> ShedReading:
+    """Push the standing robot in MuJoCo C (`evaluate.mujoco_trials`: the walk, `controller`
+    as the high level or None for the bare walk) and record, every physics step, the
+    whole body's angular momentum about its CoM (`mj_subtreeVel`), taken about the axis
+    across each push (z x J / |J|), from the push to the end of the trial or the fall."""
+    import mujoco
+
+    from pushrec_jax import evaluate, walk
+    from pushrec_jax import robot as robot_lib
+
+    robot = robot or robot_lib.load(dt_s=cfg.sim.dt_s)
+    m, spec = robot.model, robot.spec
+    tau = float(walk.walk_params(cfg.walk, spec).tau) if tau_s is None else tau_s
+    root = spec.torso_body_id
+    pushes = np.atleast_2d(np.asarray(pushes_ns, np.float64))
+    records = [[] for _ in pushes]
+    com = []
+
+    def observe(_, b, d, pushed):
+        # Positions and velocities after the step (mj_step leaves the derived ones before it).
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_comPos(m, d)
+        mujoco.mj_comVel(m, d)
+        mujoco.mj_subtreeVel(m, d)
+        if pushed and b == 0:
+            # the CoM of the step before the push: the push moves it by J/M dt only
+            com.append(d.subtree_com[root, :2] - d.site_xpos[spec.sole_site_ids, :2].mean(0))
+        records[b].append((pushed, d.time, *d.subtree_angmom[root, :2]))
+
+    fell = evaluate.mujoco_trials(cfg, controller, pushes, robot=robot, observe=observe)[0]
+    shed, lever = np.zeros(len(pushes)), np.zeros(len(pushes))
+    for b, (j, rec) in enumerate(zip(pushes, records)):
+        r = np.asarray(rec, np.float64)
+        k = int(np.nonzero(r[:, 0])[0][0])
+        axis = np.array([-j[1], j[0]]) / np.linalg.norm(j)
+        ell = r[:, 2:] @ axis
+        l0 = ell[k] - (ell[k - 1] if k > 0 else 0.0)
+        lever[b] = l0 / np.linalg.norm(j)
+        shed[b] = shed_fraction(r[k:, 1] - r[k, 1], (ell[k:] - ell[k] + l0) / l0, tau)
+    return ShedReading(shed, lever, np.asarray(com[0]), np.asarray(fell))
+
+
+def shed_for_area(m: CaptureModel, directions_deg, target_ns2: float, steps: int = 1,
+                  tol: float = 1e-3, **kw) -> float | None:
+    """The κ (every direction alike) at which the bound's area is `target_ns2`: any κ below it
+    leaves the target inside the bound. None if even κ = 0 leaves it outside; 1.0 if κ = 1
+    still leaves it inside."""
+    area = lambda k: region(m._replace(shed=k), directions_deg, steps, **kw)[1]  # noqa: E731
+    if area(0.0) < target_ns2:
+        return None
+    if area(1.0) >= target_ns2:
+        return 1.0
+    lo, hi = 0.0, 1.0
+    while hi - lo > tol:
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if area(mid) >= target_ns2 else (lo, mid)
+    return 0.5 * (lo + hi)

@@ -8,6 +8,7 @@ The sweep itself is `trial.stability_region`; this module names the tables peopl
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
 import numpy as np
 
@@ -111,14 +112,29 @@ def _mean_polygon(reg: trial.Region) -> np.ndarray:
 
 # --- the same trials in MuJoCo C, the high level through the NumPy runtime -----------------
 
-def mujoco_trials(cfg, controller, pushes_ns, phase_ticks=(0,), robot=None, warmup_s=1.0):
+def table_controller(cfg, robot, table):
+    """The robot runtime (`runtime.Controller`) for a table given as arrays (`none`, `default`),
+    through the same export file a trained table would come in."""
+    import tempfile
+
+    from pushrec_jax import export, runtime
+
+    with tempfile.TemporaryDirectory() as d:
+        path = export.save(Path(d) / "reference.npz", cfg, robot, table)
+        return runtime.Controller.load(path, robot)
+
+
+def mujoco_trials(cfg, controller, pushes_ns, phase_ticks=(0,), robot=None, warmup_s=1.0,
+                  observe=None):
     """Survival of each push in native MuJoCo (`mujoco.mj_step` at `cfg.sim.dt_s`).
 
     The protocol of the MJX trials: from the standing keyframe, `warmup_s` of the bare walk
     (standing still, or walking per `cfg.env`) plus `phase_tick` ticks, then a trial of
     `env.trial_s` with the push at `push.time_s`. Each tick: the robot's readings go through
     `controller` (a `runtime.Controller`, or None for the bare walk), its output through the
-    JAX walk controller, then `substeps` MuJoCo C steps of the servo law.
+    JAX walk controller, then `substeps` MuJoCo C steps of the servo law. `observe(a, b, d,
+    pushed)`, if given, is called after every MuJoCo step of trial (phase a, push b) with its
+    `MjData` and whether the push was delivered in that step (`capturability.measure_shed`).
     Returns fell (len(phase_ticks), len(pushes_ns)) bool.
     """
     import jax
@@ -196,6 +212,8 @@ def mujoco_trials(cfg, controller, pushes_ns, phase_ticks=(0,), robot=None, warm
                                                                               np.float64)
                 for _ in range(substeps):
                     physics.mj_step(m, spec, d, q_t, kp, push if step_i == push_step else None)
+                    if observe is not None:
+                        observe(a, b, d, step_i == push_step)
                     step_i += 1
                 s, obs = sense(s, d.sensordata.copy(), w.support)
                 rot = d.xmat[torso].reshape(3, 3)

@@ -10,6 +10,7 @@ from conftest import load_script
 
 from pushrec_jax import capturability as cb
 from pushrec_jax import config, walk
+from pushrec_jax import robot as robot_lib
 
 DIRS = [22.5 * i for i in range(16)]
 
@@ -141,6 +142,75 @@ def test_segment_meets_box():
     assert cb._segment_meets_box(d, lo, hi).tolist() == [[False] * 4]
 
 
+def test_the_push_lever_and_its_shedding_scale_the_push(model):
+    """ξ0 = c0 + τ J/M (1 + κ h / z): no step, each axis's radius is the LIPM's over 1 + κ h/z;
+    κ = 0 or h = 0 is the LIPM."""
+    heel, toe, half = model.sole_box_m
+    k = model.mass_kg / model.tau_s
+    z = cb.GRAVITY * model.tau_s ** 2
+    for lever, shed in ((0.12, 0.0), (0.0, 0.7), (0.12, 0.6), (0.12, 1.0)):
+        m = model._replace(push_lever_m=lever, shed=shed)
+        r, _ = cb.region(m, DIRS, steps=0, resolution_ns=0.001)
+        scale = 1.0 + shed * lever / z
+        assert r[0] == pytest.approx(k * (toe - model.com_xy_m[0]) / scale, abs=0.002)
+        assert r[8] == pytest.approx(k * (model.com_xy_m[0] - heel) / scale, abs=0.002)
+        assert r[4] == pytest.approx(k * (model.foot_y_m + half) / scale, abs=0.002)
+    one = [cb.region(model._replace(push_lever_m=0.12, shed=s), DIRS)[1] for s in (0, .5, 1)]
+    assert one[0] == pytest.approx(cb.region(model, DIRS)[1]) and one[0] > one[1] > one[2]
+
+
+def test_shed_fraction_closed_forms():
+    """κ = 1 - ∫ L/L0 e^{-t/τ} dt/τ: L = L0 e^{-t/T} gives τ / (τ + T); held, 0; a record
+    cut short is held at its last value."""
+    tau, t = 0.17, np.linspace(0.0, 3.0, 30001)
+    for big_t in (0.02, 0.17, 1.0):
+        assert cb.shed_fraction(t, np.exp(-t / big_t), tau) == pytest.approx(
+            tau / (tau + big_t), abs=1e-4)
+    assert cb.shed_fraction(t, np.ones_like(t), tau) == pytest.approx(0.0, abs=1e-6)
+    short = t[t <= 0.2]
+    assert cb.shed_fraction(short, np.full_like(short, 0.5), tau) == pytest.approx(0.5, abs=1e-6)
+
+
+def test_per_direction_shed_and_the_shed_for_a_target(model):
+    m = model._replace(push_lever_m=0.12)
+    r1, a1 = cb.region(m, DIRS, shed=[0.6] * 16)
+    r2, a2 = cb.region(m._replace(shed=0.6), DIRS)
+    assert np.allclose(r1, r2) and a1 == pytest.approx(a2)
+    mixed, _ = cb.region(m, DIRS, shed=[0.0] * 8 + [1.0] * 8)
+    assert np.allclose(mixed[:8], cb.region(m, DIRS)[0][:8])
+    assert np.allclose(mixed[8:], cb.region(m._replace(shed=1.0), DIRS)[0][8:])
+    eight = DIRS[::2]
+    full, none_ = cb.region(m, eight)[1], cb.region(m._replace(shed=1.0), eight)[1]
+    target = 0.5 * (full + none_)
+    k = cb.shed_for_area(m, eight, target, tol=1e-3)
+    assert 0.0 < k < 1.0
+    assert cb.region(m._replace(shed=k), eight)[1] == pytest.approx(target, rel=5e-3)
+    assert cb.shed_for_area(m, eight, full + 1.0) is None
+    assert cb.shed_for_area(m, eight, none_ - 1.0) == 1.0
+
+
+def test_measure_shed_in_mujoco_c(robot):
+    """The bare walk pushed standing in MuJoCo C: the angular momentum about the CoM just after
+    a push is close to the torso CoM's height above the body's CoM times J (less the feet's
+    reaction in the same step), and the robot sheds a share of it, weighted by e^{-t/τ},
+    between held (0) and at once (1); a push far past the region falls."""
+    import mujoco
+
+    cfg = config.apply_overrides(config.Config(), ["env.walk=stop", "sim.dt_s=0.001"])
+    fast = robot_lib.load(dt_s=0.001)
+    r = cb.measure_shed(cfg, None, [[0.8, 0.0], [0.0, -0.8], [3.0, 0.0]], fast)
+    m, d = fast.model, mujoco.MjData(fast.model)
+    d.qpos[:] = fast.spec.qpos_stand
+    mujoco.mj_forward(m, d)
+    torso = fast.spec.torso_body_id
+    lever = d.xipos[torso, 2] - d.subtree_com[torso, 2]
+    assert r.fell.tolist() == [False, False, True]
+    assert np.all((r.lever_m > 0.85 * lever) & (r.lever_m < lever))
+    assert np.all((r.shed[:2] > 0.3) & (r.shed[:2] < 0.95))
+    heel, toe, _ = np.asarray(walk.walk_params(cfg.walk, fast.spec).foot_edges)
+    assert heel < r.com_xy_m[0] < toe and abs(r.com_xy_m[1]) < 1e-3
+
+
 @pytest.fixture(scope="module")
 def script():
     return load_script("capture_bound")
@@ -168,6 +238,30 @@ def test_script_reports_bounds_measured_and_target(script, tmp_path, capsys):
         1.5625 * area / one, abs=1e-3)
     assert out["bound"]["one step"]["area_ns2"] > out["bound"]["no step"]["area_ns2"]
     assert fig.stat().st_size > 10_000
+    assert "shed" not in out and "shed_for_target" not in out
+
+
+def test_script_adds_the_bounds_with_the_push_shed(script, tmp_path, capsys):
+    dirs = [0.0, 90.0, 180.0, 270.0]
+    (tmp_path / "none.json").write_text(json.dumps(
+        {"table": "none", "walk": "stop", "directions_deg": dirs,
+         "max_impulse_ns": [0.4, 0.6, 0.6, 0.6]}))
+    fig = tmp_path / "bound.png"
+    assert script.main(["--json", "--directions", "4", "--shed-from", "none", "--shed-ns",
+                        "0.6,0.9", "--shed-dt", "0.001", "--measured",
+                        str(tmp_path / "none.json"), "--figure", str(fig)]) == 0
+    out = json.loads(capsys.readouterr().out)
+    b, shed = out["bound"], out["shed"]
+    assert list(b) == ["no step", "one step", "no step, shed", "one step, shed"]
+    for steps in ("no step", "one step"):
+        assert b[steps + ", shed"]["area_ns2"] < b[steps]["area_ns2"]
+    assert len(shed["kappa"]) == 4 and all(0.0 < k < 1.0 for k in shed["kappa"])
+    assert np.array(shed["fell"]).shape == (4, 2) and shed["kappa_at_ns"][1] in (0.6, 0.9)
+    assert 0.1 < shed["lever_m"] < 0.13
+    k = out["shed_for_target"]
+    assert k is None or 0.0 <= k <= 1.0
+    assert set(out["measured"]["none"]["share_of_bound"]) == set(b)
+    assert fig.stat().st_size > 10_000
 
 
 @pytest.mark.parametrize("argv, message", [
@@ -179,6 +273,12 @@ def test_script_reports_bounds_measured_and_target(script, tmp_path, capsys):
     (["--set", "walk.no_such=1"], "no_such"),
     (["--params", "/no/such.npz"], "/no/such.npz: no such file"),
     (["--figure", "/no/such/dir/f.png"], "no such folder"),
+    (["--shed-from", "none", "--shed-ns", "1.2,1.0"], "--shed-ns must rise from above 0"),
+    (["--shed-from", "none", "--shed-ns", "0,1"], "--shed-ns must rise from above 0"),
+    (["--shed-from", "none", "--shed-ns", "big"], "--shed-ns takes numbers"),
+    (["--shed-from", "none", "--shed-dt", "0"], "--shed-dt must be > 0"),
+    (["--shed-from", "none", "--shed-dt", "0.003"], "sim"),
+    (["--shed-from", "/no/such.npz"], "/no/such.npz: no such file"),
 ])
 def test_script_bad_input_one_line_exit_2(script, argv, message, capsys):
     with pytest.raises(SystemExit) as e:
