@@ -11,24 +11,26 @@
 
 `pushrec_jax.capturability`: for each direction the largest push whose capture point the
 linear inverted pendulum can bring inside the support polygon, with no step (ZMP anywhere in
-both soles: the ankle strategy at its best) and with one capture step from STOP at the walk's
+both soles: the ankle strategy at its best), with one capture step from STOP at the walk's
 timing and reach (`walk.capture_t_step_s`, ph1, ph2, `walk.capture_max_step_m`, the widths),
-`--fire-s` after the push. The walk's numbers come from the default config, an export's
-(`--params`) and `--set`. NumPy only, no MJX: a second or two.
+`--fire-s` after the push, and with a second capture step after it at the same timing. The
+walk's numbers come from the default config, an export's (`--params`) and `--set`. NumPy
+only, no MJX: a few seconds.
 
-`--shed-from none|default|PATH.npz` adds the bound with the push's angular momentum (the
+`--shed-from none|default|PATH.npz` adds the bounds with the push's angular momentum (the
 push lands on the torso, above the CoM: `capturability` module docstring). That table (an
 export's under its own config, which then also gives the walk unless `--params` does) is
 pushed standing in MuJoCo C (`--shed-dt`) at each magnitude of `--shed-ns` from each
 direction. The runs give the standing CoM (under that table: its p_aux moves it), the
 angular momentum per N·s about the CoM and κ, the share of it the robot sheds through its
 feet, weighted by e^{-t/τ}. κ falls as the push grows, so each direction takes the κ of its
-largest push below the first fall, the one nearest its limit. The bounds `no step, shed` and
-`one step, shed` take that CoM and those κ. A direction whose smallest push fell gives no κ
-of its own: it takes the smallest of the others (the loosest). With a target (below),
-`shed_for_target` is the κ, all directions alike, at which the one-step bound's area is the
-target's: a controller has to shed less than that for the target to lie inside. A MuJoCo C
-trial takes a second or two; the walk's JAX tick compiles once.
+largest push below the first fall, the one nearest its limit. The bounds `no step, shed`,
+`one step, shed` and `two steps, shed` take that CoM and those κ. A direction whose
+smallest push fell gives no κ of its own: it takes the smallest of the others (the
+loosest). With a target (below), `shed_for_target` gives, for one and for two steps, the κ
+(all directions alike) at which the bound's area is the target's: a controller has to shed
+less than that for the target to lie inside. A MuJoCo C trial takes a second or two; the
+walk's JAX tick compiles once.
 
 `--measured [NAME=]PATH.json` puts measured regions (the JSON line of `stability_region.py
 --walk stop --json`, on the same directions: its table, under NAME if given, and each of its
@@ -163,7 +165,7 @@ def main(argv=None) -> int:
     bounds, shed = {}, None
 
     def add_bounds(m, suffix="", per_direction=None):
-        for steps, name in ((0, "no step"), (1, "one step")):
+        for steps, name in ((0, "no step"), (1, "one step"), (2, "two steps")):
             radii, area = capturability.region(m, directions, steps, args.max_ns,
                                                args.resolution, shed=per_direction)
             bounds[name + suffix] = {"area_ns2": round(area, 3),
@@ -188,9 +190,12 @@ def main(argv=None) -> int:
     if "none" in measured:
         report["target_ns2"] = round(2.0 * measured["none"]["area_ns2"], 3)
         if shed is not None:
-            k = capturability.shed_for_area(model_shed, directions, report["target_ns2"],
-                                            max_ns=args.max_ns, resolution_ns=args.resolution)
-            report["shed_for_target"] = None if k is None else round(k, 3)
+            report["shed_for_target"] = {}
+            for steps, name in ((1, "one step"), (2, "two steps")):
+                k = capturability.shed_for_area(model_shed, directions, report["target_ns2"],
+                                                steps, max_ns=args.max_ns,
+                                                resolution_ns=args.resolution)
+                report["shed_for_target"][name] = None if k is None else round(k, 3)
     if args.figure:
         plot(directions, bounds, measured, report.get("target_ns2"), args.figure)
         report["figure"] = args.figure
@@ -263,10 +268,12 @@ def plot(directions, bounds, measured, target_ns2, path):
     evaluate.plot_regions(
         {name: trial.Region(d, np.asarray([m["max_impulse_ns"]]), np.asarray([m["area_ns2"]]),
                             None, None) for name, m in measured.items()},
-        ax=ax, title="Standing: the LIPM's bound against measured regions")
+        ax=ax, title="Standing: the LIPM's bounds (black), with the push's\n"
+              "angular momentum shed (purple), measured regions")
     a = np.radians(np.concatenate([d, d[:1]]))
-    styles = (("0.45", "--"), ("k", "-"), ("tab:purple", ":"), ("tab:purple", "-."))
-    for (name, b), (colour, ls) in zip(bounds.items(), styles):
+    for name, b in bounds.items():
+        colour = "tab:purple" if name.endswith(", shed") else "k"
+        ls = {"no": ":", "one": "--", "two": "-"}[name.split()[0]]
         r = np.asarray(b["max_impulse_ns"] + b["max_impulse_ns"][:1])
         ax.plot(r * np.cos(a), r * np.sin(a), ls, color=colour, lw=1.5,
                 label=f"LIPM bound, {name}: {b['area_ns2']:.2f} N²s²")

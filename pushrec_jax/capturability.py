@@ -3,7 +3,7 @@
 The measured stability region (`trial.stability_region`) says what our controller does. This
 says what the linear inverted pendulum (paper eq. 1-2, the walk's own model) allows on the
 same feet, the same reach and the same step timing, so a target can be read against both.
-It is the N-step capturability of Koolen et al. (IJRR 2012) for N = 0 and 1, on our feet:
+It is the N-step capturability of Koolen et al. (IJRR 2012) for N = 0, 1 and 2, on our feet:
 
 - the push sets the CoM moving at v0 = J / M from where it stands, so the capture point
   (paper eq. 6) starts at ξ0 = c0 + τ v0 (τ = sqrt(z0 / g)) and runs as ξ' = (ξ - p) / τ;
@@ -15,11 +15,21 @@ It is the N-step capturability of Koolen et al. (IJRR 2012) for N = 0 and 1, on 
   within the walk's reach of the stance foot (`walk.capture_max_step_m` ahead or behind,
   `capture_min_width_m` to `capture_max_width_m` out, never across); stopped iff ξ at
   touchdown lies in the hull of the two soles.
+- 2 steps: after the first touchdown the capture step's DS2 (1 - ph2 of it) and the next
+  capture step's DS1 with p in the hull of both soles, then its SS in the landed sole, then
+  the old stance foot lands within the walk's reach of the new one; stopped iff ξ at that
+  touchdown lies in the hull of those two soles. A third step would add less again: straight
+  from behind, the k-th step's reach counts e^{-(k-1) T / τ} (0.28 for the second).
 
 A constant p per phase loses nothing: ξ(t) = p + (ξ - p) e^{t/τ} for constant p, and any p(t)
 in a convex sole gives a point of the same set. The soles are boxes in the walk frame
 (standing, no yaw), so each reachable set of ξ is a box, and "ξ can reach the hull of sole A
-and sole A + d" is "the segment s d, 0 <= s <= 1, meets the box R - A" (a slab test).
+and sole A + d" is "the segment s d, 0 <= s <= 1, meets the box R - A" (a slab test). After
+the first step the hull of two soles is not a box, so two steps track support functions
+h_X(u) = max_{x in X} u.x, which add under the phases' Minkowski sums and scale with them.
+The last test (two convex polygons meet iff h_X(u) + h_Y(-u) >= 0 for every u) is checked on
+their edge normals, which is exact (the separating axis theorem). The first landing is
+searched on the grid of `landings`, the second one exactly.
 
 With `push_lever_m` = `shed` = 0 it is an upper bound for this robot and walk: it takes a
 perfect ZMP to the sole's edge, no foot tipping, no servo lag or torque limit, no angular
@@ -61,6 +71,7 @@ class CaptureModel(NamedTuple):
     ds_s: float                  # DS1 of a capture step: weight onto the stance foot
     ss_s: float                  # SS of a capture step: the swing, up to touchdown
     reach_m: np.ndarray          # (3,) max |dx| from the stance foot, min and max width
+    ds2_s: float = 0.0           # DS2 of a capture step, after touchdown (two steps)
     push_lever_m: float = 0.0    # h: the push's angular momentum about the CoM per N·s, m
     shed: float = 0.0            # κ: the share of it shed through the feet (module docstring)
 
@@ -75,7 +86,7 @@ def from_walk(params, fire_s: float = 0.0) -> CaptureModel:
         foot_y_m=float(params.foot_y),
         sole_box_m=np.asarray(params.foot_edges, np.float64),
         fire_s=float(fire_s), ds_s=float(params.ph1) * t,
-        ss_s=float(params.ph2 - params.ph1) * t,
+        ss_s=float(params.ph2 - params.ph1) * t, ds2_s=float(1.0 - params.ph2) * t,
         reach_m=np.asarray(params.capture_reach, np.float64))
 
 
@@ -113,11 +124,55 @@ def landings(m: CaptureModel, swing_side: float, n_x: int = 61, n_w: int = 23) -
     return np.stack([x.ravel(), y.ravel()], -1)
 
 
+def _h_box(lo, hi, u):
+    """Support function max_{x in box} u.x of the box [lo, hi] (2,) on directions u (..., 2)."""
+    c, r = 0.5 * (lo + hi), 0.5 * (hi - lo)
+    return u @ c + np.abs(u) @ r
+
+
+def _two_steps(m: CaptureModel, xi0, stance_y, swing_side, both_lo, both_hi, chunk=16):
+    """(N,) bool: ξ0 (N, 2) stopped by a capture step of the foot at -stance_y, then one of
+    the foot at stance_y (module docstring), on support functions."""
+    e1 = np.exp((m.fire_s + m.ds_s) / m.tau_s)
+    e_ss = np.exp(m.ss_s / m.tau_s)
+    e_ds = np.exp((m.ds2_s + m.ds_s) / m.tau_s)
+    a_lo, a_hi = _sole(m, stance_y)
+    d1 = landings(m, swing_side)                                      # (L, 2): B = A + d1
+    r = m.reach_m                                                     # D2: from B, the old
+    d2_lo = np.array([-r[0], min(-swing_side * r[1], -swing_side * r[2])])   # stance foot
+    d2_hi = np.array([r[0], max(-swing_side * r[1], -swing_side * r[2])])    # on its side
+    # The separating axes of the last test: the two sets' edge normals. Every set of the
+    # chain is a Minkowski sum of boxes and hull(A, B), so its normals are the axes and
+    # ±d1⊥; conv({0} ∪ D2) adds ±c⊥ for D2's corners c.
+    corners = np.array([[x, y] for x in (d2_lo[0], d2_hi[0]) for y in (d2_lo[1], d2_hi[1])])
+    fixed = np.concatenate([np.eye(2), -np.eye(2), corners[:, ::-1] * [1, -1],
+                            corners[:, ::-1] * [-1, 1]])              # (12, 2)
+    perp = d1[:, ::-1] * [1.0, -1.0]
+    u = np.concatenate([np.broadcast_to(fixed, (len(d1),) + fixed.shape),
+                        perp[:, None], -perp[:, None]], 1)            # (L, K, 2)
+    dot_d1 = np.einsum("lkd,ld->lk", u, d1)
+    h_a_neg = _h_box(a_lo, a_hi, -u)                                  # (L, K)
+    h_b_neg = h_a_neg - dot_d1
+    h_hull_neg = np.maximum(h_a_neg, h_b_neg)                         # hull(A, B) at -u
+    h_cone_neg = np.maximum(_h_box(d2_lo, d2_hi, -u), 0.0)            # conv({0} ∪ D2) at -u
+    # ξ's support after each phase: ξ -> e ξ - (e - 1) P adds (e - 1) h_P(-u)
+    rest = e_ss * (e_ds * (e_ss * (e1 - 1.0) * _h_box(both_lo, both_hi, -u)
+                           + (e_ss - 1.0) * h_a_neg) + (e_ds - 1.0) * h_hull_neg) \
+        + (e_ss - 1.0) * h_b_neg                                      # DS1, SS A, DS, SS B
+    gap = rest + h_b_neg + h_cone_neg                                 # ξ - B against the cone
+    scale = e1 * e_ss * e_ds * e_ss
+    out = np.zeros(len(xi0), bool)
+    for i in range(0, len(xi0), chunk):
+        h_xi = scale * np.einsum("lkd,nd->nlk", u, xi0[i:i + chunk])
+        out[i:i + chunk] = ((h_xi + gap[None]).min(-1) >= 0.0).any(-1)
+    return out
+
+
 def captured(m: CaptureModel, impulse_ns, steps: int = 1) -> np.ndarray:
     """(N,) bool: whether a push of `impulse_ns` (N, 2) N·s on the standing robot can be
-    stopped within `steps` (0 or 1) capture steps, in the LIPM."""
-    if steps not in (0, 1):
-        raise ValueError(f"steps must be 0 or 1, got {steps}")
+    stopped within `steps` (0, 1 or 2) capture steps, in the LIPM."""
+    if steps not in (0, 1, 2):
+        raise ValueError(f"steps must be 0, 1 or 2, got {steps}")
     j = np.atleast_2d(np.asarray(impulse_ns, np.float64))
     z = GRAVITY * m.tau_s ** 2
     xi0 = m.com_xy_m + m.tau_s * j / m.mass_kg * (1.0 + m.shed * m.push_lever_m / z)  # (N, 2)
@@ -134,6 +189,9 @@ def captured(m: CaptureModel, impulse_ns, steps: int = 1) -> np.ndarray:
         # i.e. s d must meet R - A for some s in [0, 1].
         meets = _segment_meets_box(landings(m, swing_side), lo - s_hi, hi - s_lo)
         ok = ok | meets.any(-1)
+        if steps == 2 and not ok.all():
+            rest = ~ok
+            ok[rest] = _two_steps(m, xi0[rest], stance_y, swing_side, both_lo, both_hi)
     return ok
 
 

@@ -128,8 +128,78 @@ def test_the_bound_moves_the_right_way(model):
     rl, al = cb.region(late, DIRS, steps=1)
     assert np.all(rf >= r1) and af > a1
     assert np.all(rl <= r1) and al < a1
-    with pytest.raises(ValueError, match="steps must be 0 or 1"):
-        cb.captured(model, [[1.0, 0.0]], steps=2)
+    r2, a2 = cb.region(model, DIRS, steps=2)
+    assert np.all(r2 >= r1) and a2 > a1
+    assert np.all(cb.region(far, DIRS, steps=2)[0] >= r2)
+    # (a later first step is not always worse with two: at 45° 0.05 s later gains 0.008 N·s)
+    assert np.all(cb.region(late, DIRS, steps=2)[0][[0, 4, 8, 12]] <= r2[[0, 4, 8, 12]])
+    with pytest.raises(ValueError, match="steps must be 0, 1 or 2"):
+        cb.captured(model, [[1.0, 0.0]], steps=3)
+
+
+def test_two_steps_straight_match_their_closed_form(model):
+    """Straight from behind (ahead) the best is the ZMP at the toe (heel) of every support and
+    both steps at full reach: ξ must reach toe + 2 reach, so
+    ξ0 = toe + reach (1 + e^{-T2/τ}) e^{-T1/τ}, T1 = fire + DS1 + SS, T2 = DS2 + DS1 + SS."""
+    heel, toe, _ = model.sole_box_m
+    r, tau = model.reach_m[0], model.tau_s
+    t1 = model.fire_s + model.ds_s + model.ss_s
+    t2 = model.ds2_s + model.ds_s + model.ss_s
+    reach = r * (1.0 + math.exp(-t2 / tau)) * math.exp(-t1 / tau)
+    k = model.mass_kg / tau
+    radii, _ = cb.region(model, [0.0, 90.0, 180.0, 270.0], steps=2, resolution_ns=0.001)
+    assert radii[0] == pytest.approx(k * (toe + reach - model.com_xy_m[0]), abs=0.002)
+    assert radii[2] == pytest.approx(k * (model.com_xy_m[0] - heel + reach), abs=0.002)
+    assert model.ds2_s == pytest.approx((1.0 - config.WalkConfig().ph2)
+                                        * config.WalkConfig().capture_t_step_s, rel=1e-5)
+
+
+def brute_force_two_steps(m, impulse, n=3):
+    """ξ through constant ZMPs on grids of each phase's set (both soles, A, points between A
+    and B for their hull, B), a grid of first and of second landings, the last touchdown's ξ
+    tested against the two soles' hull edge by edge."""
+    xi0 = m.com_xy_m + m.tau_s * np.asarray(impulse) / m.mass_kg
+    heel, toe, half = m.sole_box_m
+    fy, tau = m.foot_y_m, m.tau_s
+    e1, e_ss = np.exp((m.fire_s + m.ds_s) / tau), np.exp(m.ss_s / tau)
+    e_ds = np.exp((m.ds2_s + m.ds_s) / tau)
+    g = np.linspace(0.0, 1.0, n)
+    gx, gy = [a.ravel() for a in np.meshgrid(g, g)]
+
+    def box(y0, y1):
+        return np.stack([heel + gx * (toe - heel), y0 + gy * (y1 - y0)], -1)
+
+    def run(xi, p, e):                       # every ξ of xi (N, 2) under every p (P, 2)
+        return (p[None] + (xi[:, None] - p[None]) * e).reshape(-1, 2)
+
+    xi1 = run(xi0[None], box(-fy - half, fy + half), e1)
+    for stance_y, side in ((fy, -1.0), (-fy, 1.0)):
+        a = box(stance_y - half, stance_y + half)
+        xi2 = run(xi1, a, e_ss)
+        for d1 in cb.landings(m, side, 5, 3):
+            b = a + d1
+            between = np.concatenate([a, b, 0.5 * (a + b)])
+            xi4 = run(run(xi2, between, e_ds), b, e_ss)
+            xi4 = np.unique(np.round(xi4, 6), axis=0)
+            corners = np.array([[x, y] for x in (heel, toe)
+                                for y in (stance_y - half, stance_y + half)]) + d1
+            for d2 in cb.landings(m._replace(), -side, 5, 3):
+                if in_hull(xi4, np.concatenate([corners, corners + d2])).any():
+                    return True
+    return False
+
+
+@pytest.mark.parametrize("direction", [45.0, 202.5])
+def test_two_steps_agree_with_a_brute_force_search(model, direction):
+    """A coarse search finds a capture inside the two-step bound, none a little outside, and
+    one the one-step bound calls a fall."""
+    dirs = [direction, direction + 120.0, direction + 240.0]
+    r2, _ = cb.region(model, dirs, steps=2)
+    r1, _ = cb.region(model, dirs, steps=1)
+    u = np.array([math.cos(math.radians(direction)), math.sin(math.radians(direction))])
+    assert r2[0] > r1[0] + 0.1
+    assert not brute_force_two_steps(model, (r2[0] + 0.05) * u)
+    assert brute_force_two_steps(model, (r1[0] + 0.05) * u)
 
 
 def test_segment_meets_box():
@@ -252,14 +322,16 @@ def test_script_adds_the_bounds_with_the_push_shed(script, tmp_path, capsys):
                         str(tmp_path / "none.json"), "--figure", str(fig)]) == 0
     out = json.loads(capsys.readouterr().out)
     b, shed = out["bound"], out["shed"]
-    assert list(b) == ["no step", "one step", "no step, shed", "one step, shed"]
-    for steps in ("no step", "one step"):
+    assert list(b) == ["no step", "one step", "two steps", "no step, shed", "one step, shed",
+                       "two steps, shed"]
+    for steps in ("no step", "one step", "two steps"):
         assert b[steps + ", shed"]["area_ns2"] < b[steps]["area_ns2"]
     assert len(shed["kappa"]) == 4 and all(0.0 < k < 1.0 for k in shed["kappa"])
     assert np.array(shed["fell"]).shape == (4, 2) and shed["kappa_at_ns"][1] in (0.6, 0.9)
     assert 0.1 < shed["lever_m"] < 0.13
-    k = out["shed_for_target"]
-    assert k is None or 0.0 <= k <= 1.0
+    assert list(out["shed_for_target"]) == ["one step", "two steps"]
+    one, two = out["shed_for_target"].values()
+    assert one is None or two is None or 0.0 <= one <= two <= 1.0
     assert set(out["measured"]["none"]["share_of_bound"]) == set(b)
     assert fig.stat().st_size > 10_000
 
