@@ -183,7 +183,7 @@ def brute_force_two_steps(m, impulse, n=3):
             xi4 = np.unique(np.round(xi4, 6), axis=0)
             corners = np.array([[x, y] for x in (heel, toe)
                                 for y in (stance_y - half, stance_y + half)]) + d1
-            for d2 in cb.landings(m._replace(), -side, 5, 3):
+            for d2 in cb.landings(m, -side, 5, 3):
                 if in_hull(xi4, np.concatenate([corners, corners + d2])).any():
                     return True
     return False
