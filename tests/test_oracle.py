@@ -1,0 +1,140 @@
+"""Tables tuned to one push each (`oracle.specialise`, experiments/push_oracle.py): the search
+finds what a toy score hides and nothing its bounds exclude; NaN never becomes a result; the
+script refuses bad input before any compile, and end to end keeps its exports and report."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from conftest import load_script
+
+from pushrec_jax import export, oracle
+
+ROOT = Path(__file__).resolve().parent.parent
+
+# Three pushes over a 3-number "table" in [-2, 2]: each is survived within 0.3 of its own
+# target; the third's target lies outside the bounds.
+TARGETS = jnp.array([[1.0, -1.0, 0.5], [-0.5, 0.5, 1.0], [3.0, 3.0, 3.0]])
+
+
+def toy_score(xs):                                      # (P, K, n) -> (P, K), (P, K)
+    d = jnp.linalg.norm(xs - TARGETS[:, None], axis=-1)
+    return -d**2, d > 0.3
+
+
+def toy_search(score=toy_score, iterations=60, calls=None):
+    n = 3
+    return oracle.specialise(score, jnp.zeros(n), jnp.ones(n), -2.0 * jnp.ones(n),
+                             2.0 * jnp.ones(n), 3, iterations, pairs=8, sigma=0.2,
+                             learning_rate=0.1, key=jax.random.PRNGKey(1),
+                             on_iteration=calls)
+
+
+def test_each_search_finds_its_own_push_and_none_outside_the_bounds():
+    calls = []
+    r = toy_search(calls=lambda i, stood, best: calls.append((i, stood.copy())))
+    assert [c[0] for c in calls] == list(range(60))
+    assert r.stood.tolist() == [True, True, False]
+    # x0 = 0 lies 1.5 and 1.2 away: the search had to move to get there.
+    assert r.first_iteration[0] > 0 and r.first_iteration[1] > 0 and r.first_iteration[2] == -1
+    for p in (0, 1):
+        assert np.linalg.norm(r.best_x[p] - np.asarray(TARGETS[p])) <= 0.3
+        assert r.best_fitness[p] == pytest.approx(
+            -np.sum((r.best_x[p] - np.asarray(TARGETS[p]))**2), rel=1e-5)
+    assert np.isneginf(r.best_fitness[2])
+    np.testing.assert_array_equal(r.best_x[2], r.final_mean[2])
+    assert np.all(np.abs(r.final_mean) <= 2.0)
+    # The third search pushes against the corner of the box nearest its target.
+    np.testing.assert_allclose(r.final_mean[2], 2.0, atol=0.1)
+    assert r.stood_per_iteration.shape == (60, 3) and r.stood_per_iteration[:, 2].sum() == 0
+    assert r.stood_per_iteration.max() <= 17
+
+
+def test_non_finite_fitness_is_a_fall_and_never_a_result():
+    def score(xs):
+        f, fell = toy_score(xs)
+        return jnp.where(xs[..., 0] > 0.9, jnp.nan, f), fell       # NaN near push 0's target
+
+    r = toy_search(score)
+    assert np.all(np.isfinite(r.best_x)) and np.all(np.isfinite(r.final_mean))
+    assert not r.stood[0] or r.best_x[0, 0] <= 0.9
+    assert r.stood[1]
+
+
+def test_bad_arguments_of_specialise():
+    with pytest.raises(ValueError, match="pairs"):
+        oracle.specialise(toy_score, jnp.zeros(3), None, None, None, 3, 1, 0)
+
+
+def test_alive_fitness_prefers_a_later_fall():
+    fallen = jnp.array([[0, 0, 1, 1], [0, 0, 0, 1], [0, 0, 0, 0]], bool)
+    f = np.asarray(oracle.alive_fitness(jnp.array([0.1, 0.1, 0.1]), fallen))
+    np.testing.assert_allclose(f, [4.9, 7.4, 9.9], rtol=1e-6)
+
+
+def _run(*args):
+    return subprocess.run([sys.executable, str(ROOT / "experiments" / "push_oracle.py"), *args],
+                          capture_output=True, text=True, timeout=300)
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--pushes", "0@"], "DEG@NS"),
+    (["--pushes", "x@1"], "DEG@NS"),
+    (["--pushes", "0@-1"], "magnitude > 0"),
+    (["--pushes", "0@1,0@1"], "twice"),
+    (["--pushes", "0@1", "--iterations", "0"], "--iterations"),
+    (["--pushes", "0@1", "--pairs", "0"], "--pairs"),
+    (["--pushes", "0@1", "--sigma", "0"], "--sigma"),
+    (["--pushes", "0@1", "--params", "missing.npz"], "missing.npz"),
+    (["--pushes", "0@1", "--set", "es.nope=1"], "es.nope"),
+    (["--pushes", "0@1", "--mujoco", "--mujoco-dt", "0.0007"], "--mujoco-dt 0.0007"),
+    (["--pushes", "0@1", "--mujoco", "--ladder=-1,0"], "--ladder"),
+    (["--pushes", "0@1", "--ladder", "a"], "--ladder"),
+])
+def test_cli_bad_input_exits_2_with_one_line(args, words, tmp_path):
+    out = tmp_path / "run"
+    r = _run(*args, "--out", str(out))
+    assert r.returncode == 2, r.stderr
+    lines = [ln for ln in r.stderr.strip().splitlines() if ln.startswith("push_oracle:")]
+    assert len(lines) == 1 and words in lines[0], r.stderr
+    assert not out.exists()        # refused before anything was written
+
+
+def test_cli_out_that_cannot_be_written(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    r = _run("--pushes", "0@1", "--out", str(blocker / "run"))
+    assert r.returncode == 2 and "--out" in r.stderr and r.stderr.strip().count("\n") == 0
+
+
+def test_script_end_to_end_in_mjx_and_mujoco_c(tmp_path, capsys):
+    """The hand-tuned table from behind at 0.6 N*s stands at once (the search's mean is among
+    the tables tried) and in MuJoCo C along the ladder; 3 N*s sideways no table of two
+    iterations stands, and it gets no replay."""
+    mod = load_script("push_oracle")
+    out = tmp_path / "run"
+    assert mod.main(["--params", "default", "--pushes", "0@0.6,90@3", "--iterations", "2",
+                     "--pairs", "1", "--set", "sim.dt_s=0.004", "--set", "env.trial_s=1.0",
+                     "--set", "push.time_s=0.2", "--mujoco", "--out", str(out),
+                     "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    behind, side = rep["pushes"]
+    assert behind["stood"] and behind["first_iteration"] == 0 and behind["stood_max"] >= 1
+    assert behind["mujoco"] == {"0.4": True, "0.5": True, "0.6": True, "0.7": True}
+    assert not side["stood"] and side["first_iteration"] == -1 and "mujoco" not in side
+    assert side["best_fitness"] is None
+    assert rep["envelope_ns"] == {"0": 0.6, "90": None}
+    assert rep["envelope_ns_mujoco"] == {"0": 0.7, "90": None}
+    assert rep["tables_per_push"] == 6 and rep["dt_s"] == 0.004
+    for row, name in ((behind, "oracle_0deg_0.6ns.npz"), (side, "oracle_90deg_3ns.npz")):
+        assert row["export"] == str(out / name)
+        ex = export.load(out / name)
+        assert ex.policy_kind == "table" and ex.config["push"]["time_s"] == 0.2
+    saved = json.loads((out / "oracle.json").read_text())
+    assert saved == {k: v for k, v in rep.items() if k != "out"}
+    assert not list(out.glob(".*.tmp"))
