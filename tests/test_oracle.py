@@ -96,16 +96,20 @@ def _run(*args):
     (["--pushes", "0@1", "--mujoco", "--ladder=-1,0"], "--ladder"),
     (["--pushes", "0@1", "--ladder", "a"], "--ladder"),
 ])
-def test_cli_bad_input_exits_2_with_one_line(args, words, tmp_path):
+def test_bad_input_exits_2_with_one_line(args, words, tmp_path, capsys):
+    """In process, through the script's own `parse` (what its `main` runs first)."""
     out = tmp_path / "run"
-    r = _run(*args, "--out", str(out))
-    assert r.returncode == 2, r.stderr
-    lines = [ln for ln in r.stderr.strip().splitlines() if ln.startswith("push_oracle:")]
-    assert len(lines) == 1 and words in lines[0], r.stderr
+    with pytest.raises(SystemExit) as stop:
+        load_script("push_oracle").parse([*args, "--out", str(out)])
+    err = capsys.readouterr().err
+    assert stop.value.code == 2, err
+    lines = [ln for ln in err.strip().splitlines() if ln.startswith("push_oracle:")]
+    assert len(lines) == 1 and words in lines[0], err
     assert not out.exists()        # refused before anything was written
 
 
 def test_cli_out_that_cannot_be_written(tmp_path):
+    """The command line itself: exit code 2 and one line, before JAX compiles anything."""
     blocker = tmp_path / "file"
     blocker.write_text("x")
     r = _run("--pushes", "0@1", "--out", str(blocker / "run"))
