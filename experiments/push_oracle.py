@@ -157,6 +157,7 @@ def main(argv=None) -> int:
 
     from pushrec_jax import env as env_lib
     from pushrec_jax import evaluate, export, oracle, train
+    from pushrec_jax import robot as robot_lib
 
     t0 = time.perf_counter()
     env = env_lib.PushRecoveryEnv(cfg)
@@ -189,7 +190,6 @@ def main(argv=None) -> int:
             row["export"] = str(export.save(args.out / export_name(d, m), cfg, env.robot,
                                             table))
         if mujoco_cfg is not None and found.stood[p]:
-            from pushrec_jax import robot as robot_lib
             robot_c = robot_c or robot_lib.load(dt_s=mujoco_cfg.sim.dt_s)
             ctl = evaluate.table_controller(mujoco_cfg, robot_c, table)
             mags = [round(m + o, 6) for o in args.ladder]
