@@ -7,7 +7,10 @@
 
 For each push (DEG@NS: 0 from behind toward +x, 90 toward +y), one OpenES search over the
 whole table, starting from `--params` (an export, or `none` / `default`), scored on that push
-alone in MJX (`pushrec_jax.oracle`). A push is survived once any table of the search stood
+alone in MJX (`pushrec_jax.oracle`). The cells the start reads standing before the push are
+held at its values, so every push meets the same standing posture, as with one table
+(`--free-rest` lets them move: a table may then lean against its own push before it comes).
+A push is survived once any table of the search stood
 through it. `--mujoco` replays each push's best table in MuJoCo C (`--mujoco-dt`, the
 reference engine) at its magnitude plus each `--ladder` offset, along the same direction.
 `--out DIR` keeps each push's best table as an export (oracle_<deg>deg_<ns>ns.npz, the
@@ -64,6 +67,9 @@ def parse(argv):
     p.add_argument("--pairs", type=int, default=16, help="antithetic pairs per iteration")
     p.add_argument("--sigma", type=float, default=0.3, help="in each entry's unit")
     p.add_argument("--learning-rate", type=float, default=0.1, help="Adam, same units")
+    p.add_argument("--free-rest", action="store_true",
+                   help="let the search move the cells the robot reads standing before the "
+                        "push too (its posture then differs from push to push)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--set", action="append", default=[], metavar="a.b=value")
     p.add_argument("--mujoco", action="store_true", help="replay the best tables in MuJoCo C")
@@ -99,6 +105,10 @@ def parse(argv):
         cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, walk="stop"),
                                   randomize=dataclasses.replace(cfg.randomize, enabled=False))
         cfg.validate()
+        if not args.free_rest and cfg.table.cells == (1,) * len(cfg.table.cells):
+            raise ConfigError("a one-cell table is read standing before the push, so holding "
+                              "that posture holds every entry: pass --free-rest, or bins "
+                              "(table.*) that tell the push apart")
         mujoco_cfg = None
         if args.mujoco:
             if not args.mujoco_dt > 0.0:
@@ -164,6 +174,18 @@ def main(argv=None) -> int:
     start, _ = evaluate.named_table(args.params, cfg.table, env.robot)
     x0, unravel = ravel_pytree(start)
     scale, lower, upper = (ravel_pytree(t)[0] for t in train.parameter_bounds(cfg))
+    rest_entries, rest_cells = 0, []
+    if not args.free_rest:
+        # The cells the start reads standing, unpushed, set the robot's posture before any
+        # push (its standing p_aux leans the CoM): held at the start's values, every push
+        # meets the same standing robot, as it would with one table.
+        from pushrec_jax import policy, trial
+        unpushed = trial.run(env, start, jax.numpy.zeros(2), env.push_step())[0]
+        held = ravel_pytree(policy.entries_of_cells(cfg.table, unpushed.visited))[0] > 0
+        lower = jax.numpy.where(held, x0, lower)
+        upper = jax.numpy.where(held, x0, upper)
+        rest_entries = int(held.sum())
+        rest_cells = [[int(k), int(c)] for k, c in np.argwhere(np.asarray(unpushed.visited))]
     impulses = np.stack([env_lib.push_impulse(m, d) for d, m in args.pushes])
 
     def progress(i, stood, best):
@@ -201,6 +223,9 @@ def main(argv=None) -> int:
         "params": args.params,
         "pushes": rows,
         "envelope_ns": envelope(rows),
+        "rest_held": not args.free_rest,
+        "rest_entries_held": rest_entries,
+        "rest_cells": rest_cells,           # [cell, channel] read standing before the push
         "iterations": args.iterations,
         "tables_per_push": args.iterations * (2 * args.pairs + 1),
         "sigma": args.sigma,

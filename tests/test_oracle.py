@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 import jax
+import jax.flatten_util
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -95,6 +96,7 @@ def _run(*args):
     (["--pushes", "0@1", "--mujoco", "--mujoco-dt", "0.0007"], "--mujoco-dt 0.0007"),
     (["--pushes", "0@1", "--mujoco", "--ladder=-1,0"], "--ladder"),
     (["--pushes", "0@1", "--ladder", "a"], "--ladder"),
+    (["--pushes", "0@1", "--params", "default"], "--free-rest"),
 ])
 def test_bad_input_exits_2_with_one_line(args, words, tmp_path, capsys):
     """In process, through the script's own `parse` (what its `main` runs first)."""
@@ -117,13 +119,14 @@ def test_cli_out_that_cannot_be_written(tmp_path):
 
 
 def test_script_end_to_end_in_mjx_and_mujoco_c(tmp_path, capsys):
-    """The hand-tuned table from behind at 0.6 N*s stands at once (the search's mean is among
-    the tables tried) and in MuJoCo C along the ladder; 3 N*s sideways no table of two
-    iterations stands, and it gets no replay."""
+    """The hand-tuned table (its cells split by walk state) from behind at 0.6 N*s stands at
+    once (the search's mean is among the tables tried) and in MuJoCo C along the ladder;
+    3 N*s sideways no table of two iterations stands, and it gets no replay."""
     mod = load_script("push_oracle")
     out = tmp_path / "run"
     assert mod.main(["--params", "default", "--pushes", "0@0.6,90@3", "--iterations", "2",
-                     "--pairs", "1", "--set", "sim.dt_s=0.004", "--set", "env.trial_s=1.0",
+                     "--pairs", "1", "--set", "table.use_ws=true",
+                     "--set", "sim.dt_s=0.004", "--set", "env.trial_s=1.0",
                      "--set", "push.time_s=0.2", "--mujoco", "--out", str(out),
                      "--json"]) == 0
     rep = json.loads(capsys.readouterr().out)
@@ -135,6 +138,21 @@ def test_script_end_to_end_in_mjx_and_mujoco_c(tmp_path, capsys):
     assert rep["envelope_ns"] == {"0": 0.6, "90": None}
     assert rep["envelope_ns_mujoco"] == {"0": 0.7, "90": None}
     assert rep["tables_per_push"] == 6 and rep["dt_s"] == 0.004
+    # The cells read standing before the push are held: the best tables keep the start's
+    # (the hand-tuned) entries there, the posture every push meets, and move others.
+    from pushrec_jax import config as config_lib
+    from pushrec_jax import policy
+    spec = config_lib.apply_overrides(config_lib.Config(), ["table.use_ws=true"]).table
+    assert rep["rest_held"] is True and rep["rest_cells"]
+    read = np.zeros((int(np.prod(spec.cells)), 2), bool)
+    read[tuple(np.asarray(rep["rest_cells"]).T)] = True
+    held = np.asarray(jax.flatten_util.ravel_pytree(policy.entries_of_cells(spec, read))[0]) > 0
+    assert rep["rest_entries_held"] == int(held.sum()) > 0
+    default = np.asarray(jax.flatten_util.ravel_pytree(policy.default_table(spec))[0])
+    side_x = np.asarray(jax.flatten_util.ravel_pytree(export.table_params(
+        export.load(out / "oracle_90deg_3ns.npz")))[0])         # the final mean: it moved
+    np.testing.assert_array_equal(side_x[held], default[held])
+    assert np.any(side_x[~held] != default[~held])
     for row, name in ((behind, "oracle_0deg_0.6ns.npz"), (side, "oracle_90deg_3ns.npz")):
         assert row["export"] == str(out / name)
         ex = export.load(out / name)
