@@ -174,18 +174,16 @@ def main(argv=None) -> int:
     start, _ = evaluate.named_table(args.params, cfg.table, env.robot)
     x0, unravel = ravel_pytree(start)
     scale, lower, upper = (ravel_pytree(t)[0] for t in train.parameter_bounds(cfg))
-    rest_entries, rest_cells = 0, []
+    hold = None
     if not args.free_rest:
-        # The cells the start reads standing, unpushed, set the robot's posture before any
-        # push (its standing p_aux leans the CoM): held at the start's values, every push
-        # meets the same standing robot, as it would with one table.
-        from pushrec_jax import policy, trial
-        unpushed = trial.run(env, start, jax.numpy.zeros(2), env.push_step())[0]
-        held = ravel_pytree(policy.entries_of_cells(cfg.table, unpushed.visited))[0] > 0
-        lower = jax.numpy.where(held, x0, lower)
-        upper = jax.numpy.where(held, x0, upper)
-        rest_entries = int(held.sum())
-        rest_cells = [[int(k), int(c)] for k, c in np.argwhere(np.asarray(unpushed.visited))]
+        # The cells the start reads standing before the push set the robot's posture (its
+        # standing p_aux leans the CoM): held at the start's values, every push meets the
+        # same standing robot, as it would with one table.
+        from pushrec_jax import policy
+
+        def hold(read_before_push):                 # (P, cells, 2): the start's trials
+            read = np.any(read_before_push, axis=0)
+            return np.asarray(ravel_pytree(policy.entries_of_cells(cfg.table, read))[0]) > 0
     impulses = np.stack([env_lib.push_impulse(m, d) for d, m in args.pushes])
 
     def progress(i, stood, best):
@@ -197,7 +195,9 @@ def main(argv=None) -> int:
     found = oracle.specialise(oracle.mjx_score(env, unravel, impulses), x0, scale, lower,
                               upper, len(args.pushes), args.iterations, args.pairs,
                               args.sigma, args.learning_rate, jax.random.PRNGKey(args.seed),
-                              progress)
+                              progress, hold)
+    rest_cells = ([] if found.held_by is None else
+                  [[int(k), int(c)] for k, c in np.argwhere(np.any(found.held_by, axis=0))])
     search_s = time.perf_counter() - t0
     rows = []
     robot_c = None
@@ -224,7 +224,7 @@ def main(argv=None) -> int:
         "pushes": rows,
         "envelope_ns": envelope(rows),
         "rest_held": not args.free_rest,
-        "rest_entries_held": rest_entries,
+        "rest_entries_held": int(found.held.sum()),
         "rest_cells": rest_cells,           # [cell, channel] read standing before the push
         "iterations": args.iterations,
         "tables_per_push": args.iterations * (2 * args.pairs + 1),

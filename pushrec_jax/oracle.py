@@ -15,6 +15,11 @@ has a slope to climb while every candidate still falls. A push counts as survive
 table the search tried stood through it (the candidates are real tables: any one of them is
 an existence proof); `best_x` is the surviving table of the highest fitness.
 
+One table has one standing posture: before the push the robot reads the cells of its rest
+state, and their p_aux sets where it stands. `specialise(hold=...)` holds what the start
+table's own trials read before their push at the start's values (found by one extra run of
+the search's program, no compile of its own), so every push meets the same standing robot.
+
 It is a search, not a proof the other way: a push no table survived in the search may still
 be survivable. `capturability` gives the physics' bound to hold it against.
 """
@@ -42,6 +47,8 @@ class Specialists(NamedTuple):
     best_x: np.ndarray              # (P, n): the best table that stood, else the final mean
     best_fitness: np.ndarray        # (P,): its fitness (-inf where none stood)
     final_mean: np.ndarray          # (P, n)
+    held: np.ndarray                # (n,) bool: entries held at x0 (`hold`), else all False
+    held_by: object                 # what `hold` was given: the start's trials' `aux`, or None
 
 
 def alive_fitness(mean_r, fallen_per_tick):
@@ -51,15 +58,24 @@ def alive_fitness(mean_r, fallen_per_tick):
 
 
 def mjx_score(env, unravel: Callable, impulses_ns) -> Callable:
-    """score(xs (P, K, n)) -> (fitness (P, K), fell (P, K)): table xs[p, k] (flat, in
-    `unravel`'s layout) against push p of `impulses_ns` (P, 2), standing, in MJX."""
+    """score(xs (P, K, n)) -> (fitness (P, K), fell (P, K), read_before_push (P, K, cells,
+    2)): table xs[p, k] (flat, in `unravel`'s layout) against push p of `impulses_ns` (P, 2),
+    standing, in MJX. `read_before_push` marks the (table cell, channel) pairs the trial's
+    policy looked up at ticks that begin before the push lands: up to then every push's
+    trial is the unpushed one, so for the start table these are the cells of its rest state
+    (`specialise(hold=...)`)."""
     from pushrec_jax import trial
 
     impulses = jnp.asarray(impulses_ns, jnp.float32)
+    push_step = env.push_step()
+    n_cells = int(np.prod(env.cfg.table.cells))
+    before = jnp.arange(env.n_ticks) * env.substeps <= push_step       # (T,)
 
     def one(x, j):
-        r, t = trial.run(env, unravel(x), j, env.push_step())
-        return alive_fitness(r.mean_r, t.fallen), r.fell
+        r, t = trial.run(env, unravel(x), j, push_step)
+        read = t.cells[:, None, :] == jnp.arange(n_cells)[None, :, None]    # (T, cells, 2)
+        rest = jnp.any(read & before[:, None, None], axis=0)
+        return alive_fitness(r.mean_r, t.fallen), r.fell, rest
 
     def score(xs):
         return jax.vmap(lambda xx, j: jax.vmap(lambda x: one(x, j))(xx))(xs, impulses)
@@ -69,40 +85,66 @@ def mjx_score(env, unravel: Callable, impulses_ns) -> Callable:
 
 def specialise(score: Callable, x0, scale, lower, upper, n_pushes: int, iterations: int,
                pairs: int, sigma: float = 0.3, learning_rate: float = 0.1, key=None,
-               on_iteration: Callable | None = None) -> Specialists:
+               on_iteration: Callable | None = None,
+               hold: Callable | None = None) -> Specialists:
     """OpenES from x0 (n,), one search per push, `iterations` iterations of 2·`pairs`
     antithetic candidates (σ and the step in `scale` units, entries clipped to [lower,
-    upper]); `score` as `mjx_score`'s. `on_iteration(i, stood (P,), best (P,))` after each.
-    A non-finite fitness counts as a fall (it never becomes `best_x`) and `es.tell` keeps it
-    out of the mean."""
+    upper]); `score(xs (P, K, n)) -> (fitness (P, K), fell (P, K), aux)` as `mjx_score`'s
+    (`aux` any arrays with those leading axes). `on_iteration(i, stood (P,), best (P,))`
+    after each. A non-finite fitness counts as a fall (it never becomes `best_x`) and
+    `es.tell` keeps it out of the mean.
+
+    `hold(aux of x0's trials, leading axis P) -> (n,) bool`: first the program runs once
+    with x0 among the tables (nothing of that run is kept but x0's `aux`), and the entries
+    `hold` names are then held at x0 in every search (their bounds become x0)."""
     if n_pushes < 1 or iterations < 1 or pairs < 1:
         raise ValueError(f"oracle: need n_pushes, iterations and pairs >= 1, got "
                          f"{n_pushes}, {iterations}, {pairs}")
     pop = 2 * pairs
     strategy = es.make("openes", pop, "adam")
     hyper = es.ESHyper(jnp.float32(sigma), jnp.float32(learning_rate))
-    one = es.init(strategy, x0, hyper, scale, lower, upper)
-    states = jax.tree.map(lambda x: jnp.broadcast_to(x, (n_pushes,) + jnp.shape(x)), one)
+    x0 = jnp.asarray(x0, jnp.float32)
+    n = int(x0.shape[0])
+    device = jax.local_devices()[0]
+
+    def start(lo, up):
+        one = es.init(strategy, x0, hyper, scale, lo, up)
+        states = jax.tree.map(lambda x: jnp.broadcast_to(x, (n_pushes,) + jnp.shape(x)), one)
+        # Placed as the program's outputs are: the next call then sees the same input types
+        # and runs the same program (inputs placed otherwise would compile it again).
+        return jax.device_put(states, device)
 
     @jax.jit
     def iteration(states, k):
         keys = jax.random.split(k, n_pushes)
         cand = jax.vmap(lambda s, kk: es.ask(strategy, s, kk, hyper))(states, keys)
         xs = jnp.concatenate([cand, states.mean[:, None]], axis=1)       # (P, pop + 1, n)
-        f, fell = score(xs)
+        f, fell, aux = score(xs)
         fell = fell | ~jnp.isfinite(f)
         new = jax.vmap(lambda s, c, ff: es.tell(strategy, s, c, ff, hyper))(
             states, cand, f[:, :pop])
-        return new, f, fell, xs
+        return new, f, fell, xs, aux
 
     key = jax.random.PRNGKey(0) if key is None else key
-    n = int(np.shape(x0)[0])
+    states = start(lower, upper)
+    held, held_by = np.zeros(n, bool), None
+    if hold is not None:
+        # The current mean is the last table of every push's batch: x0 before any step.
+        held_by = jax.tree.map(lambda a: np.asarray(a)[:, -1],
+                               iteration(states, jax.random.fold_in(key, iterations))[4])
+        held = np.asarray(hold(held_by), bool).reshape(n)
+        lo = jnp.broadcast_to(jnp.asarray(-jnp.inf if lower is None else lower, jnp.float32),
+                              (n,))
+        up = jnp.broadcast_to(jnp.asarray(jnp.inf if upper is None else upper, jnp.float32),
+                              (n,))
+        m0 = states.mean[0]            # x0 within its bounds
+        states = start(jnp.where(held, m0, lo), jnp.where(held, m0, up))
     best_x = np.zeros((n_pushes, n), np.float32)
     best_f = np.full(n_pushes, -np.inf)
     first = np.full(n_pushes, -1)
     counts = np.zeros((iterations, n_pushes), int)
     for i in range(iterations):
-        states, f, fell, xs = iteration(states, jax.random.fold_in(key, i))
+        states, f, fell, xs, _ = iteration(states, jax.random.fold_in(key, i))
         f, fell, xs = np.asarray(f, np.float64), np.asarray(fell), np.asarray(xs)
         up = ~fell
         counts[i] = up.sum(axis=1)
@@ -117,4 +159,4 @@ def specialise(score: Callable, x0, scale, lower, upper, n_pushes: int, iteratio
     final = np.asarray(states.mean, np.float32)
     stood = first >= 0
     best_x = np.where(stood[:, None], best_x, final)
-    return Specialists(stood, first, counts, best_x, best_f, final)
+    return Specialists(stood, first, counts, best_x, best_f, final, held, held_by)

@@ -366,6 +366,9 @@ def run(cfg, c: dict, out, progress: bool = True, figure: bool = True, robot=Non
         if bar is not None:
             bar.close()
     train_s = time.perf_counter() - t_start
+    # As NumPy: uncommitted, like any policy a caller builds, so the region's program is
+    # the same (and JAX's persistent cache serves it) whatever device Brax left it on.
+    learned = jax.tree.map(np.asarray, learned)
     for leaf in jax.tree.leaves(learned):
         if not np.all(np.isfinite(np.asarray(leaf))):
             raise FloatingPointError("ppo: the trained policy holds non-finite numbers; "

@@ -23,17 +23,17 @@ ROOT = Path(__file__).resolve().parent.parent
 TARGETS = jnp.array([[1.0, -1.0, 0.5], [-0.5, 0.5, 1.0], [3.0, 3.0, 3.0]])
 
 
-def toy_score(xs):                                      # (P, K, n) -> (P, K), (P, K)
+def toy_score(xs):                          # (P, K, n) -> (P, K), (P, K), aux: the tables
     d = jnp.linalg.norm(xs - TARGETS[:, None], axis=-1)
-    return -d**2, d > 0.3
+    return -d**2, d > 0.3, xs
 
 
-def toy_search(score=toy_score, iterations=60, calls=None):
+def toy_search(score=toy_score, iterations=60, calls=None, x0=(0.0, 0.0, 0.0), hold=None):
     n = 3
-    return oracle.specialise(score, jnp.zeros(n), jnp.ones(n), -2.0 * jnp.ones(n),
+    return oracle.specialise(score, jnp.asarray(x0), jnp.ones(n), -2.0 * jnp.ones(n),
                              2.0 * jnp.ones(n), 3, iterations, pairs=8, sigma=0.2,
                              learning_rate=0.1, key=jax.random.PRNGKey(1),
-                             on_iteration=calls)
+                             on_iteration=calls, hold=hold)
 
 
 def test_each_search_finds_its_own_push_and_none_outside_the_bounds():
@@ -58,13 +58,41 @@ def test_each_search_finds_its_own_push_and_none_outside_the_bounds():
 
 def test_non_finite_fitness_is_a_fall_and_never_a_result():
     def score(xs):
-        f, fell = toy_score(xs)
-        return jnp.where(xs[..., 0] > 0.9, jnp.nan, f), fell       # NaN near push 0's target
+        f, fell, aux = toy_score(xs)
+        return jnp.where(xs[..., 0] > 0.9, jnp.nan, f), fell, aux  # NaN near push 0's target
 
     r = toy_search(score)
     assert np.all(np.isfinite(r.best_x)) and np.all(np.isfinite(r.final_mean))
     assert not r.stood[0] or r.best_x[0, 0] <= 0.9
     assert r.stood[1]
+
+
+def test_held_entries_stay_at_the_start_and_cut_off_what_needs_them():
+    """`hold` sees the start's own trials (here its aux is the table itself) and the entry it
+    names keeps x0's value: push 0's target shares that value and is found, push 1's lies
+    1.5 away along it and is not, though it is without the hold. One program throughout."""
+    from conftest import programs_of
+
+    seen = []
+
+    def hold(aux):
+        seen.append(np.asarray(aux))
+        return np.array([True, False, False])
+
+    x0 = (1.0, 0.0, 0.0)
+    with programs_of("iteration") as programs:
+        r = toy_search(x0=x0, hold=hold)
+    assert len(programs) == 1, programs
+    assert len(seen) == 1 and seen[0].shape == (3, 3)
+    np.testing.assert_array_equal(seen[0], np.broadcast_to(x0, (3, 3)))
+    np.testing.assert_array_equal(r.held, [True, False, False])
+    np.testing.assert_array_equal(r.held_by, seen[0])
+    assert r.stood.tolist() == [True, False, False]
+    assert np.all(r.best_x[:, 0] == 1.0) and np.all(r.final_mean[:, 0] == 1.0)
+    assert np.any(r.final_mean[:, 1:] != 0.0)
+    free = toy_search(x0=x0)
+    assert free.stood.tolist() == [True, True, False] and not free.held.any()
+    assert free.held_by is None
 
 
 def test_bad_arguments_of_specialise():
@@ -122,13 +150,18 @@ def test_script_end_to_end_in_mjx_and_mujoco_c(tmp_path, capsys):
     """The hand-tuned table (its cells split by walk state) from behind at 0.6 N*s stands at
     once (the search's mean is among the tables tried) and in MuJoCo C along the ladder;
     3 N*s sideways no table of two iterations stands, and it gets no replay."""
+    from conftest import programs_of
+
     mod = load_script("push_oracle")
     out = tmp_path / "run"
-    assert mod.main(["--params", "default", "--pushes", "0@0.6,90@3", "--iterations", "2",
-                     "--pairs", "1", "--set", "table.use_ws=true",
-                     "--set", "sim.dt_s=0.004", "--set", "env.trial_s=1.0",
-                     "--set", "push.time_s=0.2", "--mujoco", "--out", str(out),
-                     "--json"]) == 0
+    with programs_of("iteration") as programs:
+        assert mod.main(["--params", "default", "--pushes", "0@0.6,90@3", "--iterations", "2",
+                         "--pairs", "1", "--set", "table.use_ws=true",
+                         "--set", "sim.dt_s=0.004", "--set", "env.trial_s=1.0",
+                         "--set", "push.time_s=0.2", "--mujoco", "--out", str(out),
+                         "--json"]) == 0
+    # One program: the run that finds the rest cells and both iterations.
+    assert len(programs) == 1, programs
     rep = json.loads(capsys.readouterr().out)
     behind, side = rep["pushes"]
     assert behind["stood"] and behind["first_iteration"] == 0 and behind["stood_max"] >= 1

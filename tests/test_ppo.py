@@ -122,23 +122,40 @@ def test_export_round_trip_and_runtime_mlp_matches_jax(trained, ppo_env, tmp_pat
     assert other._starts is ppo_env._starts
 
 
-def test_zero_output_mlp_is_the_bare_walk(ppo_env):
-    """An MLP whose last layer is zero acts A = 0: the same trial as the zero table."""
+# The final region of a PPO run on the time-limit test's config (`ppo.run`): none and
+# default through one program, the learned MLP through another.
+REGION_SETS = PPO_ENV_SETS + ["train.region_magnitudes=2", "train.region_max_ns=0.5"]
+
+
+def test_zero_output_mlp_is_the_bare_walk(robot):
+    """An MLP whose last layer is zero acts A = 0: over the grid of a run's final region
+    every trial is the zero table's, to float rounding. The programs are those `ppo.run`
+    scores its region with on the time-limit test's config (TINY's hidden layers), so that
+    run, in a process of its own, loads them from JAX's persistent cache instead of
+    compiling them."""
+    from pushrec_jax import train
+
+    cfg = config_lib.apply_overrides(config_lib.Config(), REGION_SETS).validate()
+    env = PushRecoveryEnv(cfg, robot)
+    grid = train.region_grid(cfg, env)
+    widths = (OBS_SIZE,) + TINY["hidden"] + (12,)
     key = jax.random.PRNGKey(1)
-    w = (jax.random.normal(key, (OBS_SIZE, 8)), jnp.zeros((8, 12)))
-    b = (jnp.zeros(8), jnp.zeros(12))
+    w = tuple(jax.random.normal(jax.random.fold_in(key, i), (a, b)) * (i < len(widths) - 2)
+              for i, (a, b) in enumerate(zip(widths[:-1], widths[1:])))
+    b = tuple(jnp.full(n, 0.3, jnp.float32) * (i < len(widths) - 2)
+              for i, n in enumerate(widths[1:]))
+    assert np.all(np.asarray(w[-1]) == 0) and np.any(np.asarray(w[0]) != 0)
     net = mlp.MLPPolicy(jnp.zeros(OBS_SIZE), jnp.ones(OBS_SIZE), w, b)
-    impulse = jnp.asarray([1.2, 0.4], jnp.float32)
-
-    @jax.jit
-    def both(net, table):
-        r1, t1 = trial.run(ppo_env, net, impulse, ppo_env.push_step())
-        r2, t2 = trial.run(ppo_env, table, impulse, ppo_env.push_step())
-        return t1.torso_pos, t2.torso_pos, r1.fitness, r2.fitness
-
-    p1, p2, f1, f2 = both(net, policy.zeros(ppo_env.cfg.table))
-    np.testing.assert_array_equal(np.asarray(p1), np.asarray(p2))
-    assert float(f1) == float(f2)
+    tables = jax.tree.map(lambda *x: jnp.stack(x), policy.zeros(cfg.table),
+                          policy.default_table(cfg.table))
+    none, default = trial.stability_region(env, tables, grid)
+    learned = trial.stability_region(env, jax.tree.map(lambda x: x[None], net), grid)[0]
+    # Two programs of other batch sizes: XLA rounds their last bits apart (about 2e-6 here).
+    np.testing.assert_allclose(np.asarray(learned.fitness), np.asarray(none.fitness),
+                               rtol=1e-4, atol=1e-5)
+    np.testing.assert_array_equal(np.asarray(learned.survived), np.asarray(none.survived))
+    assert np.all(np.isfinite(np.asarray(default.fitness)))
+    assert len(np.unique(np.asarray(none.fitness))) > 1      # the pushes differ
 
 
 def test_mlp_export_with_a_bad_layer_is_refused_naming_it(tmp_path, robot):
@@ -311,7 +328,7 @@ def test_time_limit_stops_at_an_evaluation_with_its_params(ppo_env, tmp_path):
 
     from pushrec_jax import ppo
 
-    sets = PPO_ENV_SETS + ["train.region_magnitudes=2", "train.region_max_ns=0.5"]
+    sets = REGION_SETS      # its region programs: test_zero_output_mlp_is_the_bare_walk's
     cfg = config_lib.apply_overrides(config_lib.Config(), sets).validate()
     c = dict(TINY)     # evaluations at steps 0, 240 and 480: it stops at 240
     r = subprocess.run([sys.executable, "-c", TIME_LIMIT_RUN, json.dumps(sets),
