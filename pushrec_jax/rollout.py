@@ -108,6 +108,31 @@ def make_tick(robot: Robot, cfg: Config):
     return tick
 
 
+def batched_like(tree, *refs):
+    """`tree` exactly, but batched under every vmap that batches any of `refs`.
+
+    Under vmap, `lax.scan` traces its body once with the carry as batched as its initial
+    value and again for every carry the body's outputs batch further, until nothing
+    changes. A trial's initial state is only partly batched (its tick counter, fall flag
+    and recovery state start as constants; nothing starts batched over the tables), and a
+    walk starts from one standing robot, so each vmap level traced the whole MJX tick
+    twice. Selecting each leaf against itself under a condition batched like `refs`
+    batches it from the start: one trace per level (a tables x pushes trial program traced
+    in 10-12 s instead of 15-18 s on this CPU, session 28). `where(c, x, x)` is `x`
+    whatever `c` is, and XLA folds the select away."""
+    c = jnp.asarray(True)
+    for ref in jax.tree.leaves(refs):
+        ref = jnp.asarray(ref)
+        if jax.dtypes.issubdtype(ref.dtype, jax.dtypes.prng_key):
+            ref = jax.random.key_data(ref)
+        first = jnp.ravel(ref)[0] if ref.size else jnp.asarray(0)
+        c = c & (first == first)
+    # (`where` hands a size-0 array back unbatched; with no elements any sum is exact.)
+    return jax.tree.map(lambda x: jnp.where(c, x, x) if jnp.size(x) else
+                        x + jnp.zeros((), jnp.result_type(x)) * c.astype(jnp.result_type(x)),
+                        tree)
+
+
 def make_mjx_rollout(robot: Robot, cfg: Config):
     """Jitted (params, data, commands, inputs, key) -> (data, walk state, Trace).
 
@@ -127,8 +152,8 @@ def make_mjx_rollout(robot: Robot, cfg: Config):
     def rollout(params, data, commands, inputs, key):
         loop = start_loop(robot, cfg, params, data)
         keys = jax.random.split(key, commands.walk.shape[0])
-        (_, data, loop), trace = jax.lax.scan(body, (params, data, loop),
-                                              (commands, inputs, keys))
+        carry0 = batched_like((params, data, loop), params, data.qpos, commands, inputs, key)
+        (_, data, loop), trace = jax.lax.scan(body, carry0, (commands, inputs, keys))
         return data, loop.walk, trace
 
     return rollout

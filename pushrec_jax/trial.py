@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pushrec_jax import mlp, policy, recovery
+from pushrec_jax import mlp, policy, recovery, rollout
 from pushrec_jax.env import PushRecoveryEnv, observation, scale_action
 
 
@@ -99,8 +99,8 @@ def run(env: PushRecoveryEnv, params, impulse_ns, push_step,
                          new.loop.walk.overridden & new.loop.walk.active, d.qpos, cells)
         return new, row
 
-    carry0 = _batched_like(state.pipeline_state, params, impulse_ns, push_step, phase_index,
-                           key)
+    carry0 = rollout.batched_like(state.pipeline_state, params, impulse_ns, push_step,
+                                  phase_index, key)
     final, trace = jax.lax.scan(body, carry0, None, length=env.n_ticks)
     alive = ~jnp.concatenate([jnp.zeros(1, bool), trace.fallen[:-1]])
     mean_r = jnp.sum(trace.r) / jnp.maximum(jnp.sum(alive), 1)
@@ -112,30 +112,6 @@ def run(env: PushRecoveryEnv, params, impulse_ns, push_step,
     read = trace.cells[:, None, :] == jnp.arange(n_cells)[None, :, None]    # (T, cells, 2)
     visited = jnp.any(read & alive[:, None, None], axis=0) & (not is_mlp)
     return TrialResult(fitness, mean_r, fell, fired, visited), trace
-
-
-def _batched_like(tree, *refs):
-    """`tree` exactly, but batched under every vmap that batches any of `refs`.
-
-    Under vmap, `lax.scan` traces its body once with the carry as batched as its initial
-    value and again for every carry the body's outputs batch further, until nothing
-    changes. A trial's initial state is only partly batched (its tick counter, fall flag
-    and recovery state start as constants; nothing starts batched over the tables), so
-    each vmap level traced the whole MJX tick twice. Selecting each leaf against itself
-    under a condition batched like `refs` batches it from the start: one trace per level
-    (about 9 s less to trace a tables x pushes trial program on a CPU, measured session
-    28). `where(c, x, x)` is `x` whatever `c` is, and XLA folds the select away."""
-    c = jnp.asarray(True)
-    for ref in jax.tree.leaves(refs):
-        ref = jnp.asarray(ref)
-        if jax.dtypes.issubdtype(ref.dtype, jax.dtypes.prng_key):
-            ref = jax.random.key_data(ref)
-        first = jnp.ravel(ref)[0] if ref.size else jnp.asarray(0)
-        c = c & (first == first)
-    # (`where` hands a size-0 array back unbatched; with no elements any sum is exact.)
-    return jax.tree.map(lambda x: jnp.where(c, x, x) if jnp.size(x) else
-                        x + jnp.zeros((), jnp.result_type(x)) * c.astype(jnp.result_type(x)),
-                        tree)
 
 
 class Pushes(NamedTuple):
