@@ -21,6 +21,10 @@ $(STAMP): pyproject.toml
 
 # The main job at a laptop-sized default: the `quick` preset (runs/quick/: metrics,
 # checkpoint, params.npz, stability_region.png, summary.json).
+# Two CPU devices: the trainer splits each episode's trials over both cores (one XLA
+# process runs on one core here). 6 min instead of 11 on the 2-core CPU (session 28). Only
+# the host platform gets them: on a GPU machine the run is the GPU's, as before.
+train: export XLA_FLAGS := $(XLA_FLAGS) --xla_force_host_platform_device_count=2
 train: $(STAMP)
 	$(PY) experiments/train_es.py --preset quick --out runs/quick
 
