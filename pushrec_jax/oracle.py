@@ -133,12 +133,12 @@ def specialise(score: Callable, x0, scale, lower, upper, n_pushes: int, iteratio
         held_by = jax.tree.map(lambda a: np.asarray(a)[:, -1],
                                iteration(states, jax.random.fold_in(key, iterations))[4])
         held = np.asarray(hold(held_by), bool).reshape(n)
-        lo = jnp.broadcast_to(jnp.asarray(-jnp.inf if lower is None else lower, jnp.float32),
-                              (n,))
-        up = jnp.broadcast_to(jnp.asarray(jnp.inf if upper is None else upper, jnp.float32),
-                              (n,))
+        low = jnp.broadcast_to(jnp.asarray(-jnp.inf if lower is None else lower,
+                                           jnp.float32), (n,))
+        high = jnp.broadcast_to(jnp.asarray(jnp.inf if upper is None else upper,
+                                            jnp.float32), (n,))
         m0 = states.mean[0]            # x0 within its bounds
-        states = start(jnp.where(held, m0, lo), jnp.where(held, m0, up))
+        states = start(jnp.where(held, m0, low), jnp.where(held, m0, high))
     best_x = np.zeros((n_pushes, n), np.float32)
     best_f = np.full(n_pushes, -np.inf)
     first = np.full(n_pushes, -1)
