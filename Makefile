@@ -29,9 +29,10 @@ train: $(STAMP)
 	$(PY) experiments/train_es.py --preset quick --out runs/quick
 
 # Two workers (pytest-xdist): XLA runs each process on one core here, and the suite is mostly
-# MJX compiles. The notebooks go first (tests/conftest.py), one test at a time per worker.
+# MJX compiles. The longest work units go first (tests/conftest.py: UNIT_SECONDS), one at a
+# time per worker, in that order (--no-loadscope-reorder).
 test: $(STAMP)
-	$(PY) -m pytest -q -n 2 --dist loadgroup --durations=25 tests
+	$(PY) -m pytest -q -n 2 --dist loadgroup --no-loadscope-reorder --durations=25 tests
 
 clean:
 	rm -rf $(VENV) .cache

@@ -114,6 +114,19 @@ def run(env: PushRecoveryEnv, params, impulse_ns, push_step,
     return TrialResult(fitness, mean_r, fell, fired, visited), trace
 
 
+def run_pairs(env: PushRecoveryEnv):
+    """Jitted (params (B, ...), impulse_ns (B, 2)) -> (TrialResult, TrialTrace), each (B, ...):
+    trial b pushes table b with impulse b at `push.time_s` from start state 0, and keeps its
+    trace. Callers with the same env and batch size (notebook 01, tests/test_env.py) get the
+    same program, so JAX's persistent cache compiles it once per machine."""
+    push_step = env.push_step()
+
+    def pairs(params, impulse_ns):
+        return run(env, params, impulse_ns, push_step)
+
+    return jax.jit(jax.vmap(pairs))
+
+
 class Pushes(NamedTuple):
     """A batch of P pushes (leading axis P on every field)."""
 

@@ -121,18 +121,38 @@ def walk_batch(robot, walk_cfg):
     return jax.jit(jax.vmap(lambda p, c, i: one(p, data0, c, i, key)[2], in_axes=(None, 0, 0)))
 
 
-# The notebooks take minutes each; everything else seconds. Run them first, longest first, so
-# the two workers of `make test` (pytest-xdist, `--dist loadgroup`: one test at a time) finish
-# together instead of one worker meeting all four at the end.
-_LONGEST_FIRST = ("03_training_sweeps", "04_time_step_convergence", "02_stability_region",
-                  "01_walk_and_push")
+# Longest first over the two workers of `make test` (pytest-xdist `--dist loadgroup`, one
+# work unit at a time: an `xdist_group` or else one test), so that no long unit starts
+# last while the other worker has nothing left. The seconds are each unit's in session 28's
+# fresh-clone check (`--durations`, summed over a group); a unit not named here costs
+# seconds and keeps its place in collection order, after these. The Makefile passes
+# `--no-loadscope-reorder`: by default xdist puts the groups with the most tests first.
+UNIT_SECONDS = {
+    "test_ppo": 540,
+    "tests/test_notebooks.py::test_runs_top_to_bottom[04_time_step_convergence]": 259,
+    "test_env": 240,
+    "test_train": 200,
+    "tests/test_notebooks.py::test_runs_top_to_bottom[02_stability_region]": 189,
+    "tests/test_notebooks.py::test_runs_top_to_bottom[01_walk_and_push]": 147,
+    "tests/test_notebooks.py::test_runs_top_to_bottom[03_training_sweeps]": 140,
+    "tests/test_sharding.py::test_four_devices_train_like_one": 123,
+    "test_walk_sim": 120,
+    "tests/test_evaluate_mujoco.py::test_tiny_grid_in_both_engines": 102,
+    "tests/test_evaluate_mujoco.py::test_mlp_export_in_both_engines": 85,
+    "tests/test_oracle.py::test_script_end_to_end_in_mjx_and_mujoco_c": 66,
+    "tests/test_randomize.py::test_randomised_trials_differ_and_stay_finite": 62,
+    "tests/test_runtime.py::test_runtime_replays_recorded_trials": 56,
+    "test_visited": 55,
+}
+
+
+def work_unit(item) -> str:
+    """What xdist's loadgroup hands a worker whole: the item's group, else the item."""
+    mark = item.get_closest_marker("xdist_group")
+    if mark is not None:
+        return mark.args[0] if mark.args else mark.kwargs.get("name", item.nodeid)
+    return item.nodeid
 
 
 def pytest_collection_modifyitems(items):
-    def key(item):
-        if getattr(item, "originalname", "") == "test_runs_top_to_bottom":
-            stem = item.callspec.id if hasattr(item, "callspec") else ""
-            return (0, _LONGEST_FIRST.index(stem) if stem in _LONGEST_FIRST else 9)
-        return (1, 0)
-
-    items.sort(key=key)
+    items.sort(key=lambda item: -UNIT_SECONDS.get(work_unit(item), 0))   # stable

@@ -24,10 +24,16 @@ def env(robot):
 
 @pytest.fixture(scope="module")
 def run_trials(env):
-    """Trials vmapped over (table, impulse): one compile for every trial test here."""
-    push_step = env.push_step()
-    one = lambda p, j: trial.run(env, p, j, push_step)  # noqa: E731
-    return jax.jit(jax.vmap(one, in_axes=(None, 0)))
+    """One table against a batch of impulses, through `trial.run_pairs`: one compile for
+    every trial test here, and notebook 01's push trials (2 at the default config) load
+    it from JAX's persistent cache."""
+    pairs = trial.run_pairs(env)
+
+    def run(table, impulses):
+        n = impulses.shape[0]
+        return pairs(jax.tree.map(lambda x: jnp.broadcast_to(x, (n,) + x.shape), table),
+                     impulses)
+    return run
 
 
 def test_brax_wrappers_batch_of_64_and_no_nan_for_huge_pushes(robot):
