@@ -154,5 +154,13 @@ def work_unit(item) -> str:
     return item.nodeid
 
 
-def pytest_collection_modifyitems(items):
+def pytest_collection_modifyitems(config, items):
+    # On the whole suite, a name here that matches no unit is a renamed or removed test:
+    # say so, rather than let the order go stale.
+    whole = (not config.option.keyword and not config.option.markexpr
+             and [Path(a).resolve() for a in config.args] == [Path(__file__).resolve().parent])
+    stale = sorted(set(UNIT_SECONDS) - {work_unit(item) for item in items})
+    if whole and stale:
+        raise pytest.UsageError(f"tests/conftest.py: UNIT_SECONDS names {stale[0]!r}, which is "
+                                f"no test or xdist group of the suite")
     items.sort(key=lambda item: -UNIT_SECONDS.get(work_unit(item), 0))   # stable
