@@ -270,7 +270,10 @@ class _Start(NamedTuple):
 
 # Config sections that never reach the start states (the walk settles with no push, no
 # table, no optimiser and the nominal physics): a change to them keeps the cached states.
+# Of `env`, the settling walk reads only `walk` and `walk_vx`: the trial's length and its
+# fall test come after the start.
 _NOT_IN_STARTS = ("es", "train", "table", "push")
+_ENV_IN_STARTS = ("walk", "walk_vx")
 
 
 def starts_cache_key(env: "PushRecoveryEnv") -> str:
@@ -291,6 +294,7 @@ def starts_cache_key(env: "PushRecoveryEnv") -> str:
     mujoco.mj_saveModel(m, None, buf)
     h.update(buf.tobytes())
     cfg = {k: v for k, v in config_lib.to_dict(env.cfg).items() if k not in _NOT_IN_STARTS}
+    cfg["env"] = {k: cfg["env"][k] for k in _ENV_IN_STARTS}
     h.update(json.dumps(cfg, sort_keys=True).encode())
     for src in sorted(Path(__file__).resolve().parent.glob("*.py")):
         h.update(src.name.encode())

@@ -91,15 +91,32 @@ def enable_compilation_cache(path: str | os.PathLike | None = None) -> Path:
 
     where = Path(path or os.environ.get("JAX_COMPILATION_CACHE_DIR") or DEFAULT_DIR)
     jax.config.update("jax_compilation_cache_dir", str(where))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    # Every program, not only the slow ones: a process sets up its env, tables and pushes
+    # with hundreds of small eager programs (tens of ms each on a CPU), and every process
+    # of a run (pytest workers, notebook kernels, the scripts the tests start) would
+    # compile them again. Loading one takes a few ms (docs/PERFORMANCE.md, session 30).
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
     if os.environ.get(COMPILE_LOG_ENV):
-        log_compiles(os.environ[COMPILE_LOG_ENV])
+        log_compiles(os.environ[COMPILE_LOG_ENV], _compile_log_min_s())
     return where
 
 
 COMPILE_LOG_ENV = "PUSHREC_COMPILE_LOG"
+COMPILE_LOG_MIN_ENV = "PUSHREC_COMPILE_LOG_MIN_S"   # the shortest step logged (default 0.5)
 _COMPILE_LOGS: set[str] = set()
+
+
+def _compile_log_min_s() -> float:
+    raw = os.environ.get(COMPILE_LOG_MIN_ENV, "0.5")
+    try:
+        value = float(raw)
+    except ValueError:
+        value = float("nan")
+    if not value >= 0:
+        raise ValueError(f"${COMPILE_LOG_MIN_ENV} must be a number of seconds >= 0, "
+                         f"got {raw!r}")
+    return value
 
 
 def log_compiles(path: str | os.PathLike, min_s: float = 0.5):

@@ -63,7 +63,8 @@ def mjx_chunk(robot):
 
     (data, impulse_ns (2,), push_step) -> (data, (qpos, torso xpos, torso xmat, sole xpos)),
     the impulse delivered at step `push_step` of the chunk (-1: none). Shared by every MJX
-    test that stands or pushes, so MJX compiles once per session.
+    test that stands or pushes (their xdist group "mjx_chunk" keeps them on one worker),
+    so MJX compiles once per session.
     """
     import jax.numpy as jnp
 

@@ -154,5 +154,6 @@ def test_start_states_cache_gives_the_same_env(env, robot):
         shell.robot, shell.cfg = robot, config_lib.apply_overrides(env.cfg, overrides)
         return env_lib.starts_cache_key(shell)
 
-    assert key(["es.sigma=0.7", "table.use_ws=true"]) == key([]) == path.stem
-    assert key(["walk.foot_x_m=-0.01"]) != key([])
+    assert key(["es.sigma=0.7", "table.use_ws=true", "env.trial_s=0.6",
+                "env.fall_penalty=3"]) == key([]) == path.stem
+    assert key(["walk.foot_x_m=-0.01"]) != key([]) != key(["env.walk=forward"])

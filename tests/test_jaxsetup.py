@@ -7,6 +7,7 @@ from pathlib import Path
 
 import jax
 import jax.numpy as jnp
+import pytest
 
 from pushrec_jax import jaxsetup
 
@@ -50,3 +51,14 @@ def test_compile_report_refuses_what_is_not_a_log(tmp_path):
                             str(path)], capture_output=True, text=True, timeout=60)
         assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
         assert r.stderr.startswith("compile_report:")
+
+
+def test_compile_log_threshold_from_the_environment(monkeypatch):
+    monkeypatch.delenv(jaxsetup.COMPILE_LOG_MIN_ENV, raising=False)
+    assert jaxsetup._compile_log_min_s() == 0.5
+    monkeypatch.setenv(jaxsetup.COMPILE_LOG_MIN_ENV, "0")
+    assert jaxsetup._compile_log_min_s() == 0.0
+    for bad in ("fast", "-1", "nan"):
+        monkeypatch.setenv(jaxsetup.COMPILE_LOG_MIN_ENV, bad)
+        with pytest.raises(ValueError, match=rf"\$PUSHREC_COMPILE_LOG_MIN_S .* got '{bad}'"):
+            jaxsetup._compile_log_min_s()

@@ -3,11 +3,14 @@
 import jax.numpy as jnp
 import mujoco
 import numpy as np
+import pytest
 
 from conftest import CHUNK
 from pushrec_jax import physics
 
 STAND_S = 5.0
+# The tests on `mjx_chunk` run on one pytest-xdist worker: its program compiles once.
+ON_THE_CHUNK = pytest.mark.xdist_group("mjx_chunk")
 
 
 def _c_rollout(robot, n, impulse=None, push_step=-1):
@@ -40,6 +43,7 @@ def test_stands_five_seconds_mujoco_c(robot):
     _assert_stands(torso, zaxis, soles, robot.spec)
 
 
+@ON_THE_CHUNK
 def test_stands_five_seconds_mjx(robot, mjx_chunk):
     data = physics.mjx_stand_data(robot)
     traces = []
@@ -54,6 +58,7 @@ def test_stands_five_seconds_mjx(robot, mjx_chunk):
     assert mjx_chunk._cache_size() == 1  # called ten times, compiled once
 
 
+@ON_THE_CHUNK
 def test_mjx_agrees_with_mujoco_c_over_half_a_second(robot, mjx_chunk):
     """0.5 s with a push at 0.1 s. Tolerance: 0.1 mm on the torso, 1e-3 rad on every joint
     (float32 MJX against float64 C; measured here about 1e-7 on both)."""
