@@ -269,10 +269,10 @@ class _Start(NamedTuple):
 
 
 # Config sections that never reach the start states (the walk settles with no push, no
-# table, no optimiser and the nominal physics): a change to them keeps the cached states.
-# Of `env`, the settling walk reads only `walk` and `walk_vx`: the trial's length and its
-# fall test come after the start.
-_NOT_IN_STARTS = ("es", "train", "table", "push")
+# table, no recovery input, no optimiser and the nominal physics): a change to them keeps
+# the cached states. Of `env`, the settling walk reads only `walk` and `walk_vx`: the
+# trial's length and its fall test come after the start.
+_NOT_IN_STARTS = ("es", "train", "table", "push", "recovery", "randomize")
 _ENV_IN_STARTS = ("walk", "walk_vx")
 
 
@@ -305,6 +305,9 @@ def starts_cache_key(env: "PushRecoveryEnv") -> str:
     return h.hexdigest()[:32]
 
 
+_STARTS_TEMPLATES: dict = {}   # starts_cache_key -> the start states' shapes (eval_shape)
+
+
 def _cached_starts(env: "PushRecoveryEnv"):
     """The start states as NumPy, from the disk cache beside JAX's persistent compilation
     cache when one is set (`jaxsetup.enable_compilation_cache`), else computed.
@@ -319,12 +322,16 @@ def _cached_starts(env: "PushRecoveryEnv"):
     where = jax.config.jax_compilation_cache_dir
     path = None
     if where:
-        path = Path(where).parent / "starts" / f"{starts_cache_key(env)}.npz"
+        key = starts_cache_key(env)
+        path = Path(where).parent / "starts" / f"{key}.npz"
         if path.exists():
             try:
                 with np.load(path) as z:
                     leaves = [z[f"a{i}"] for i in range(len(z.files))]
-                template = jax.eval_shape(env._make_starts)
+                # Traces the settling walk (2-7 s on a CPU): once per key and process.
+                if key not in _STARTS_TEMPLATES:
+                    _STARTS_TEMPLATES[key] = jax.eval_shape(env._make_starts)
+                template = _STARTS_TEMPLATES[key]
                 treedef = jax.tree.structure(template)
                 if treedef.num_leaves == len(leaves) and all(
                         t.shape == x.shape and t.dtype == x.dtype

@@ -35,16 +35,11 @@ def load_script(name: str):
 
 
 @contextlib.contextmanager
-def programs_of(fun_name: str):
-    """Yields a list that gets one entry per program JAX lowers for the jitted function
-    `fun_name` inside the block, whether XLA then compiles it or the persistent cache hands
-    it over. (A second program can come with no second trace: the same jaxpr on inputs
-    placed otherwise.)"""
+def _events(event: str, fun_name: str):
     seen = []
 
-    def listener(event, secs, **kw):
-        if (event == "/jax/core/compile/jaxpr_to_mlir_module_duration"
-                and kw.get("fun_name") == f"jit({fun_name})"):
+    def listener(ev, secs, **kw):
+        if ev == event and kw.get("fun_name") == fun_name:
             seen.append(secs)
 
     jax.monitoring.register_event_duration_secs_listener(listener)
@@ -52,6 +47,20 @@ def programs_of(fun_name: str):
         yield seen
     finally:
         jax.monitoring.unregister_event_duration_listener(listener)
+
+
+def programs_of(fun_name: str):
+    """Yields a list that gets one entry per program JAX lowers for the jitted function
+    `fun_name` inside the block, whether XLA then compiles it or the persistent cache hands
+    it over. (A second program can come with no second trace: the same jaxpr on inputs
+    placed otherwise.)"""
+    return _events("/jax/core/compile/jaxpr_to_mlir_module_duration", f"jit({fun_name})")
+
+
+def traces_of(fun_name: str):
+    """Yields a list that gets one entry per trace of the function `fun_name` to a jaxpr
+    inside the block (`jax.jit`, `jax.eval_shape`, ...)."""
+    return _events("/jax/core/compile/jaxpr_trace_duration", fun_name)
 
 
 CHUNK = 250  # physics steps per compiled MJX chunk (0.5 s at dt 0.002)

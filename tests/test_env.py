@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from brax.envs.wrappers import training
-from conftest import programs_of
+from conftest import programs_of, traces_of
 
 from pushrec_jax import config as config_lib
 from pushrec_jax import env as env_lib
@@ -141,6 +141,9 @@ def test_start_states_cache_gives_the_same_env(env, robot):
     want = jax.tree.leaves(env.start_states())
     again = env_lib.PushRecoveryEnv(env.cfg, robot)
     assert all(np.array_equal(a, b) for a, b in zip(want, jax.tree.leaves(again.start_states())))
+    with traces_of("_make_starts") as traced:   # the file's layout: once per key and process
+        env_lib.PushRecoveryEnv(env.cfg, robot)
+    assert not traced
     path.write_bytes(b"not an npz")
     with programs_of("tick") as lowered:
         rebuilt = env_lib.PushRecoveryEnv(env.cfg, robot)
@@ -155,5 +158,6 @@ def test_start_states_cache_gives_the_same_env(env, robot):
         return env_lib.starts_cache_key(shell)
 
     assert key(["es.sigma=0.7", "table.use_ws=true", "env.trial_s=0.6",
-                "env.fall_penalty=3"]) == key([]) == path.stem
+                "env.fall_penalty=3", "recovery.mlp_deadband=0.25",
+                "randomize.enabled=true"]) == key([]) == path.stem
     assert key(["walk.foot_x_m=-0.01"]) != key([]) != key(["env.walk=forward"])
