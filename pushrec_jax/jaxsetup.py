@@ -1,8 +1,9 @@
 """Process-wide JAX settings: the persistent compilation cache and two XLA CPU guards.
 
 MJX programs take tens of seconds to compile on a CPU; with the cache a second run of the
-same shapes loads them from disk. The directory is $JAX_COMPILATION_CACHE_DIR or
-.cache/jax at the project root (the Makefile sets the same).
+same shapes loads them from disk, and so does every other process of a run (pytest
+workers, notebook kernels, scripts), small eager programs included. The directory is
+$JAX_COMPILATION_CACHE_DIR or .cache/jax at the project root (the Makefile sets the same).
 
 On a CPU, MJX's Newton solver and mass-matrix solves call Cholesky and triangular solves.
 Vmapped, jaxlib hands the whole batch to one LAPACK call, which splits it over XLA's
