@@ -81,7 +81,7 @@ def walk_phases(ex: export_lib.Export, walk: str, n: int, dt: float):
     and phases (`WalkConfig.ph1`, `ph2`), the support foot alternating every step."""
     if walk == "stop":
         return np.full(n, runtime.STOP), np.full(n, runtime.LEFT)
-    ph1, ph2 = float(ex.walk.get("ph1", 0.1)), float(ex.walk.get("ph2", 0.9))
+    ph1, ph2 = float(ex.walk["ph1"]), float(ex.walk["ph2"])
     t = np.arange(n) * dt
     step, frac = np.divmod(t / ex.walk_t_step_s, 1.0)
     ws = np.where(frac < ph1, runtime.DS1, np.where(frac < ph2, runtime.SS, runtime.DS2))
