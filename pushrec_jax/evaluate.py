@@ -132,7 +132,10 @@ def mujoco_trials(cfg, controller, pushes_ns, phase_ticks=(0,), robot=None, warm
     (standing still, or walking per `cfg.env`) plus `phase_tick` ticks, then a trial of
     `env.trial_s` with the push at `push.time_s`. Each tick: the robot's readings go through
     `controller` (a `runtime.Controller`, or None for the bare walk), its output through the
-    JAX walk controller, then `substeps` MuJoCo C steps of the servo law. `observe(a, b, d,
+    JAX walk controller, then `substeps` MuJoCo C steps of the servo law. With
+    `sensors.latency_ticks` = L the controller gets the readings L ticks late, as the walk's
+    own feedback does (`sensors.update`) and as the MJX trials' high level does; the
+    first L come from the start state's latency pipe. No sensor noise is added here. `observe(a, b, d,
     pushed)`, if given, is called after every MuJoCo step of trial (phase a, push b) with its
     `MjData` and whether the push was delivered in that step (`capturability.measure_shed`).
     Returns fell (len(phase_ticks), len(pushes_ns)) bool.
@@ -205,6 +208,9 @@ def mujoco_trials(cfg, controller, pushes_ns, phase_ticks=(0,), robot=None, warm
             if controller is not None:
                 controller.reset()
                 controller.rpy = np.asarray(s0.rpy, np.float64)
+                # The readings on their way to the controller, oldest first (sensors._delay).
+                pipe = [tuple(np.asarray(x[k], np.float64) for x in s0.delayed)
+                        for k in range(cfg.sensors.latency_ticks)]
             step_i = 0
             for _ in range(n_ticks):
                 w, out = walk_tick(w, obs, inputs)
@@ -223,9 +229,11 @@ def mujoco_trials(cfg, controller, pushes_ns, phase_ticks=(0,), robot=None, warm
                     break
                 if controller is not None:
                     sd = d.sensordata
-                    r = controller.step(sd[spec.gyro_adr:spec.gyro_adr + 3],
-                                        sd[spec.accel_adr:spec.accel_adr + 3],
-                                        sd[spec.encoder_adr],
+                    pipe.append((sd[spec.gyro_adr:spec.gyro_adr + 3].copy(),
+                                 sd[spec.accel_adr:spec.accel_adr + 3].copy(),
+                                 sd[spec.encoder_adr].copy()))
+                    gyro, accel, encoders = pipe.pop(0)
+                    r = controller.step(gyro, accel, encoders,
                                         runtime.WalkPhase(int(out.ws), int(w.support),
                                                           bool(w.overridden & w.active)), dt)
                     inputs = inputs_from(r)

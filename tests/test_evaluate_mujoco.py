@@ -89,3 +89,32 @@ def test_references_reach_the_runtime_as_their_tables(robot):
             np.testing.assert_array_equal(want, np.asarray(getattr(table, field)), err_msg=name)
     # ... and the two differ, so the loop above tells them apart.
     assert np.any(np.asarray(policy.default_table(cfg.table).punch))
+
+
+def test_runtime_gets_its_readings_latency_ticks_late(robot):
+    """With `sensors.latency_ticks` = 2, MuJoCo C's runtime reads each tick what the sensors
+    read two ticks before, as the walk's feedback and the MJX trials' high level do; its first
+    two readings are the start state's, from before the trial."""
+    import numpy as np
+
+    from pushrec_jax import evaluate
+
+    lag = 2
+    cfg = config_lib.apply_overrides(config_lib.Config(), [
+        f"sensors.latency_ticks={lag}", "env.trial_s=0.2", "push.time_s=0.1"]).validate()
+    ctl = evaluate.table_controller(cfg, robot, policy.default_table(cfg.table))
+    seen, ends, steps = [], [], []
+    step = ctl.step
+    ctl.step = lambda gyro, *a: (seen.append(np.array(gyro)), step(gyro, *a))[1]
+    spec = robot.spec
+
+    def observe(a, b, d, pushed):      # the gyro after each tick's last physics step
+        steps.append(0)
+        if len(steps) % cfg.sim.substeps == 0:
+            ends.append(d.sensordata[spec.gyro_adr:spec.gyro_adr + 3].copy())
+
+    fell = evaluate.mujoco_trials(cfg, ctl, [[0.5, 0.0]], robot=robot, warmup_s=0.1,
+                                  observe=observe)
+    assert not fell.any() and len(seen) == len(ends) == 10
+    np.testing.assert_array_equal(np.array(seen[lag:]), np.array(ends[:-lag]))
+    assert not np.allclose(seen[0], ends[0])      # a reading from before the push
