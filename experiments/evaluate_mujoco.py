@@ -5,12 +5,15 @@
     python experiments/evaluate_mujoco.py runs/ppo_quick/params.npz --json     # an MLP
     python experiments/evaluate_mujoco.py assets/tables/merged.npz --walk stop --trial-s 4 --json
     python experiments/evaluate_mujoco.py none --walk forward --json      # the bare walk
+    python experiments/evaluate_mujoco.py assets/tables/merged_tune.npz --latency-ticks 1 --json
 
 The same push trials as training, twice: in MJX at the training time step (the high level
 in JAX), and in MuJoCo C (`mujoco.mj_step`) at a finer step (`--dt`, default 0.0005 s) with
 the high level run by the NumPy runtime the robot uses (`pushrec_jax.runtime`). Prints
 `area_ns2_mjx`, `area_ns2_mujoco` and `retained` (their ratio), and the largest impulse per
-direction in each engine. Both engines use the nominal model (no domain randomisation).
+direction in each engine. Both engines use the nominal model (no domain randomisation) and
+no sensor noise; `--latency-ticks` delays every reading, the walk's and the high level's, by
+that many control ticks in both.
 
 `none` (the bare walk, a table of zeros) and `default` (the hand-tuned `policy.default_table`)
 in place of a path score the references under the default config, as
@@ -47,6 +50,9 @@ def parse(argv):
     p.add_argument("--phases", type=int, default=4, help="walk phases when walking")
     p.add_argument("--trial-s", type=float, default=None,
                    help="trial length, s (default: the export's env.trial_s, the paper's 2)")
+    p.add_argument("--latency-ticks", type=int, default=None,
+                   help="sensor latency in control ticks, in both engines (default: the "
+                        "export's sensors.latency_ticks)")
     p.add_argument("--json", action="store_true")
     args = p.parse_args(argv)
     try:
@@ -60,6 +66,9 @@ def parse(argv):
         if args.trial_s is not None:   # cfg.validate() refuses one that ends before the push
             cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env,
                                                                    trial_s=args.trial_s))
+        if args.latency_ticks is not None:   # cfg.validate() refuses one outside 0..3
+            cfg = dataclasses.replace(cfg, sensors=dataclasses.replace(
+                cfg.sensors, latency_ticks=args.latency_ticks))
         # Both engines run the model as written: the comparison is of engines, not of draws
         # (a table trained with randomize.enabled is still evaluated nominally here).
         cfg = dataclasses.replace(cfg, randomize=dataclasses.replace(cfg.randomize,

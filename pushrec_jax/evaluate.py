@@ -135,9 +135,10 @@ def mujoco_trials(cfg, controller, pushes_ns, phase_ticks=(0,), robot=None, warm
     JAX walk controller, then `substeps` MuJoCo C steps of the servo law. With
     `sensors.latency_ticks` = L the controller gets the readings L ticks late, as the walk's
     own feedback does (`sensors.update`) and as the MJX trials' high level does; the
-    first L come from the start state's latency pipe. No sensor noise is added here. `observe(a, b, d,
-    pushed)`, if given, is called after every MuJoCo step of trial (phase a, push b) with its
-    `MjData` and whether the push was delivered in that step (`capturability.measure_shed`).
+    first L come from the start state's latency pipe. No sensor noise is added here.
+    `observe(a, b, d, pushed)`, if given, is called after every MuJoCo step of trial (phase
+    a, push b) with its `MjData` and whether the push was delivered in that step
+    (`capturability.measure_shed`).
     Returns fell (len(phase_ticks), len(pushes_ns)) bool.
     """
     import jax

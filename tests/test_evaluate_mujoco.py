@@ -71,6 +71,9 @@ def test_bad_input_exits_2(tmp_path):
         out = _run(str(good), "--trial-s", value)
         assert out.returncode == 2 and message in out.stderr \
             and out.stderr.strip().count("\n") == 0, out.stderr
+    out = _run(str(good), "--latency-ticks", "4")
+    assert out.returncode == 2 and "sensors.latency_ticks must be 0..3" in out.stderr \
+        and out.stderr.strip().count("\n") == 0, out.stderr
 
 
 def test_references_reach_the_runtime_as_their_tables(robot):
@@ -81,6 +84,9 @@ def test_references_reach_the_runtime_as_their_tables(robot):
     mod = load_script("evaluate_mujoco")
     args, ex, cfg, fine = mod.parse(["none", "--walk", "forward"])
     assert ex is None and cfg.env.walk == "forward" and fine.sim.dt_s == 0.0005
+    assert cfg.sensors.latency_ticks == 0
+    lagged = mod.parse(["none", "--latency-ticks", "2"])
+    assert lagged[2].sensors.latency_ticks == lagged[3].sensors.latency_ticks == 2
     assert config_lib.to_dict(cfg.table) == config_lib.to_dict(config_lib.Config().table)
     for name, table in (("none", policy.zeros(cfg.table)),
                         ("default", policy.default_table(cfg.table))):
