@@ -36,6 +36,7 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
+# On the robot the package is a copied checkout, not installed (its install pulls in JAX).
 sys.path.insert(0, str(ROOT))
 
 from pushrec_jax import export as export_lib  # noqa: E402  (NumPy only)
