@@ -49,6 +49,10 @@ class SensorConfig:
     accel_noise: float = 0.0      # m/s^2
     encoder_noise: float = 0.0    # rad
     latency_ticks: int = 0        # readings reach the controller this many ticks late
+    # None: every trial has `latency_ticks`. A number: each trial draws its lag uniformly
+    # from latency_ticks..latency_max_ticks (with its push, shared by the candidates), for
+    # a robot whose lag is known only to a range. MuJoCo C (evaluate.py) runs latency_ticks.
+    latency_max_ticks: int | None = None
 
     def validate(self) -> None:
         _positive(self, "filter_tau_s")
@@ -58,6 +62,10 @@ class SensorConfig:
                 raise ConfigError(f"sensors.{n} must be >= 0, got {v!r}")
         if self.latency_ticks not in (0, 1, 2, 3):
             raise ConfigError(f"sensors.latency_ticks must be 0..3, got {self.latency_ticks!r}")
+        hi = self.latency_max_ticks
+        if hi is not None and not (isinstance(hi, int) and self.latency_ticks <= hi <= 3):
+            raise ConfigError(f"sensors.latency_max_ticks must be None or latency_ticks.."
+                              f"3 ({self.latency_ticks}..3), got {hi!r}")
 
 
 @dataclasses.dataclass(frozen=True)

@@ -29,7 +29,7 @@ from pushrec_jax import robot as robot_lib
 robot_lib.mjx()  # brax imports MJX, which prints to stdout: import it quietly first
 from brax.envs.base import Env, State  # noqa: E402
 
-from pushrec_jax import physics, policy, recovery, rollout, walk  # noqa: E402
+from pushrec_jax import physics, policy, recovery, rollout, sensors, walk  # noqa: E402
 from pushrec_jax.config import Config
 
 OBS_SIZE = 13
@@ -187,19 +187,28 @@ class PushRecoveryEnv(Env):
         return self._starts
 
     def draw_variation(self, key) -> physics.Variation:
-        """This trial's physics: drawn from `randomize.*` when enabled, else nominal."""
+        """This trial's physics: drawn from `randomize.*` when enabled, else nominal; and its
+        sensor lag, drawn when `sensors.latency_max_ticks` is set (`sensors.draw_lag`)."""
+        lag = sensors.draw_lag(self.cfg.sensors, jax.random.fold_in(key, 7))
         if self.cfg.randomize.enabled:
-            return physics.draw_variation(self.robot, self.cfg.randomize, key)
-        return physics.nominal_variation(self.robot)
+            v = physics.draw_variation(self.robot, self.cfg.randomize, key)
+        else:
+            v = physics.nominal_variation(self.robot)
+        return v._replace(latency_ticks=lag)
 
     def reset_with(self, rng, impulse_ns, push_step, phase_index=0, variation=None) -> State:
         """A trial from start state `phase_index` with a given push (traced numbers).
 
-        The start states were settled with the nominal model: a randomised trial settles
-        into its own masses and gains during the `push.time_s` before the push."""
+        The start states were settled with the nominal model and `sensors.latency_ticks`: a
+        randomised trial settles into its own masses, gains and lag (`variation`) during the
+        `push.time_s` before the push. Their latency pipe holds the last
+        `sensors.MAX_LATENCY_TICKS` readings, of which a trial keeps the newest it needs."""
         data, start = jax.tree.map(lambda x: jnp.asarray(x)[phase_index], self.start_states())
-        variation = physics.nominal_variation(self.robot) if variation is None else variation
-        carry = EnvCarry(data, start.loop, recovery.initial_state(), start.walk_ws,
+        variation = (physics.nominal_variation(self.robot, self.cfg.sensors.latency_ticks)
+                     if variation is None else variation)
+        loop = start.loop._replace(sensors=sensors.with_lag(
+            start.loop.sensors, sensors.pipe_ticks(self.cfg.sensors), variation.latency_ticks))
+        carry = EnvCarry(data, loop, recovery.initial_state(), start.walk_ws,
                          jnp.asarray(0, jnp.int32), jnp.asarray(push_step, jnp.int32),
                          jnp.asarray(impulse_ns, jnp.float32), jnp.asarray(False), rng,
                          variation)
@@ -244,7 +253,8 @@ class PushRecoveryEnv(Env):
         servos' compliance compensation moves the joints off the keyframe). Walking: one
         state per tick over one step, after `WARMUP_S` of walking."""
         data0 = physics.mjx_stand_data(self.robot)
-        loop0 = rollout.start_loop(self.robot, self.cfg, self.params, data0)
+        loop0 = rollout.start_loop(self.robot, self.cfg, self.params, data0,
+                                   sensors.MAX_LATENCY_TICKS)
         tick = jax.jit(self._tick)
         zero = walk.WalkInputs.zero()
         # Committed to the device from the first call: the tick's outputs are, and a first
@@ -271,9 +281,11 @@ class _Start(NamedTuple):
 # Config sections that never reach the start states (the walk settles with no push, no
 # table, no recovery input, no optimiser and the nominal physics): a change to them keeps
 # the cached states. Of `env`, the settling walk reads only `walk` and `walk_vx`: the
-# trial's length and its fall test come after the start.
+# trial's length and its fall test come after the start. Of `sensors`, the trials' range of
+# lags is not read: the start states' pipe is always `sensors.MAX_LATENCY_TICKS` long.
 _NOT_IN_STARTS = ("es", "train", "table", "push", "recovery", "randomize")
 _ENV_IN_STARTS = ("walk", "walk_vx")
+_SENSORS_NOT_IN_STARTS = ("latency_max_ticks",)
 
 
 def starts_cache_key(env: "PushRecoveryEnv") -> str:
@@ -295,6 +307,7 @@ def starts_cache_key(env: "PushRecoveryEnv") -> str:
     h.update(buf.tobytes())
     cfg = {k: v for k, v in config_lib.to_dict(env.cfg).items() if k not in _NOT_IN_STARTS}
     cfg["env"] = {k: cfg["env"][k] for k in _ENV_IN_STARTS}
+    cfg["sensors"] = {k: v for k, v in cfg["sensors"].items() if k not in _SENSORS_NOT_IN_STARTS}
     h.update(json.dumps(cfg, sort_keys=True).encode())
     for src in sorted(Path(__file__).resolve().parent.glob("*.py")):
         h.update(src.name.encode())

@@ -46,30 +46,35 @@ def mjx_step(mjx_model, spec: RobotSpec, data, q_target, kp_scale, impulse_ns=(0
 
 
 class Variation(NamedTuple):
-    """One trial's randomised physics (domain randomisation), applied to the MJX model."""
+    """One trial's randomised physics (domain randomisation), applied to the MJX model, and
+    its sensor lag (`sensors.draw_lag`), which the trial's sensor state carries."""
 
     mass_scale: jnp.ndarray   # (nbody,) link masses and inertias are multiplied by this
     friction: jnp.ndarray     # () sliding friction of the feet and the floor (their max acts)
     kp_scale: jnp.ndarray     # (20,) servo P gain multiplier, role order
+    latency_ticks: jnp.ndarray   # () int32, control ticks
 
 
-def nominal_variation(robot) -> Variation:
-    """The model as written: the identity variation."""
+def nominal_variation(robot, latency_ticks: int = 0) -> Variation:
+    """The model as written: the identity variation (and a fixed lag)."""
     m, spec = robot.model, robot.spec
     return Variation(jnp.ones(m.nbody, jnp.float32),
                      jnp.asarray(m.geom_friction[spec.foot_geom_ids[0], 0], jnp.float32),
-                     jnp.ones(spec.n_joints, jnp.float32))
+                     jnp.ones(spec.n_joints, jnp.float32),
+                     jnp.asarray(latency_ticks, jnp.int32))
 
 
 def draw_variation(robot, cfg, key) -> Variation:
-    """A variation from `RandomizeConfig` `cfg` (the world body keeps its zero mass)."""
+    """A variation from `RandomizeConfig` `cfg` (the world body keeps its zero mass), with
+    lag 0 (`env.draw_variation` sets the trial's own)."""
     km, kf, kk = jax.random.split(key, 3)
     m, spec = robot.model, robot.spec
     mass = 1.0 + cfg.mass_frac * jax.random.uniform(km, (m.nbody,), minval=-1.0, maxval=1.0)
     return Variation(mass.astype(jnp.float32),
                      jax.random.uniform(kf, (), minval=cfg.friction[0], maxval=cfg.friction[1]),
                      (1.0 + cfg.kp_frac * jax.random.uniform(kk, (spec.n_joints,), minval=-1.0,
-                                                             maxval=1.0)).astype(jnp.float32))
+                                                             maxval=1.0)).astype(jnp.float32),
+                     jnp.zeros((), jnp.int32))
 
 
 def vary_model(mjx_model, spec: RobotSpec, var: Variation):

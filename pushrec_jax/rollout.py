@@ -66,10 +66,11 @@ class Loop(NamedTuple):
     reading: sensors.Readings     # the latest raw readings (encoders for the hip strategy)
 
 
-def start_loop(robot: Robot, cfg: Config, params, data) -> Loop:
-    """Walk in STOP and the IMU filter started on the readings of `data`."""
+def start_loop(robot: Robot, cfg: Config, params, data, pipe_length: int | None = None) -> Loop:
+    """Walk in STOP and the IMU filter started on the readings of `data` (a latency pipe of
+    `pipe_length` readings, default `sensors.latency_ticks`)."""
     reading = sensors.read(robot.spec, data.sensordata)
-    sstate = sensors.init(cfg.sensors, reading)
+    sstate = sensors.init(cfg.sensors, reading, pipe_length)
     wstate = walk.initial_state(params)
     _, obs = sensors.update(cfg.sensors, params.leg, sstate, reading, wstate.support, 0.0)
     return Loop(wstate, sstate, obs, reading)

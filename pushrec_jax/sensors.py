@@ -9,7 +9,10 @@
 
 Readings come from the MJCF sensors (gyro and accelerometer at the IMU site, a jointpos
 encoder per joint); Gaussian noise and a latency of whole control ticks are config
-(`SensorConfig`). All functions are pure JAX and take an explicit key where they draw.
+(`SensorConfig`). The latency is a traced number carried in the state (`SensorState.lag`),
+read from a pipe of static length, so trials of one program can each have their own
+(`sensors.latency_max_ticks`, drawn per trial by `draw_lag`). All functions are pure JAX
+and take an explicit key where they draw.
 """
 
 from __future__ import annotations
@@ -22,6 +25,8 @@ import jax.numpy as jnp
 from pushrec_jax import kinematics as kin
 from pushrec_jax.config import SensorConfig
 from pushrec_jax.robot import LegGeometry, RobotSpec
+
+MAX_LATENCY_TICKS = 3   # the longest lag `SensorConfig` accepts; the start states' pipe
 
 
 class Readings(NamedTuple):
@@ -36,7 +41,9 @@ class SensorState(NamedTuple):
     """Filter state and the readings still in the latency pipe."""
 
     rpy: jnp.ndarray       # (2,) θ_IMU estimate: roll, pitch
-    delayed: Readings      # readings with a leading axis of `latency_ticks` (oldest first)
+    delayed: Readings      # the last readings, leading axis the pipe's length (oldest first)
+    lag: jnp.ndarray       # () int32: readings reach the controller this many ticks late,
+                           # at most the pipe's length
 
 
 class Observation(NamedTuple):
@@ -62,10 +69,37 @@ def accel_tilt(accel):
     return jnp.stack([roll, pitch])
 
 
-def init(cfg: SensorConfig, readings: Readings) -> SensorState:
-    """Filter started on the accelerometer's tilt, the latency pipe filled with `readings`."""
-    pipe = jax.tree.map(lambda x: jnp.broadcast_to(x, (cfg.latency_ticks,) + x.shape), readings)
-    return SensorState(accel_tilt(readings.accel), pipe)
+def pipe_ticks(cfg: SensorConfig) -> int:
+    """The latency pipe's length a trial under `cfg` needs: its longest lag (static)."""
+    return cfg.latency_ticks if cfg.latency_max_ticks is None else cfg.latency_max_ticks
+
+
+def draw_lag(cfg: SensorConfig, key) -> jnp.ndarray:
+    """One trial's lag: `latency_ticks`, or uniform over latency_ticks..latency_max_ticks."""
+    if cfg.latency_max_ticks is None:
+        return jnp.asarray(cfg.latency_ticks, jnp.int32)
+    return jax.random.randint(key, (), cfg.latency_ticks, cfg.latency_max_ticks + 1, jnp.int32)
+
+
+def init(cfg: SensorConfig, readings: Readings, pipe_length: int | None = None) -> SensorState:
+    """Filter started on the accelerometer's tilt, the latency pipe (`pipe_length` readings,
+    default `latency_ticks`) filled with `readings`, the lag `latency_ticks`."""
+    n = cfg.latency_ticks if pipe_length is None else pipe_length
+    if n < cfg.latency_ticks:
+        raise ValueError(f"sensors.init: a pipe of {n} cannot hold a lag of {cfg.latency_ticks}")
+    pipe = jax.tree.map(lambda x: jnp.broadcast_to(x, (n,) + x.shape), readings)
+    return SensorState(accel_tilt(readings.accel), pipe, jnp.asarray(cfg.latency_ticks, jnp.int32))
+
+
+def with_lag(state: SensorState, pipe_length: int, lag) -> SensorState:
+    """`state` with the newest `pipe_length` readings of its pipe kept (static; at most its
+    length) and another `lag` (traced, at most `pipe_length`): a start state settled with a
+    long pipe serves trials of any shorter one, each with its own lag."""
+    have = state.delayed.gyro.shape[0]
+    if pipe_length > have:
+        raise ValueError(f"sensors.with_lag: the pipe holds {have} readings, not {pipe_length}")
+    pipe = jax.tree.map(lambda x: x[have - pipe_length:], state.delayed)
+    return SensorState(state.rpy, pipe, jnp.asarray(lag, jnp.int32))
 
 
 def add_noise(cfg: SensorConfig, key, r: Readings) -> Readings:
@@ -76,12 +110,14 @@ def add_noise(cfg: SensorConfig, key, r: Readings) -> Readings:
 
 
 def _delay(state: SensorState, r: Readings) -> tuple[Readings, Readings]:
-    """Push `r` into the latency pipe and pop the reading `latency_ticks` old."""
-    if state.delayed.gyro.shape[0] == 0:
+    """Push `r` into the latency pipe and take the reading `state.lag` ticks old (`r` itself
+    at lag 0; the pipe's oldest at a lag of its length)."""
+    n = state.delayed.gyro.shape[0]
+    if n == 0:
         return r, state.delayed
-    out = jax.tree.map(lambda x: x[0], state.delayed)
-    pipe = jax.tree.map(lambda q, x: jnp.concatenate([q[1:], x[None]]), state.delayed, r)
-    return out, pipe
+    full = jax.tree.map(lambda q, x: jnp.concatenate([q, x[None]]), state.delayed, r)
+    out = jax.tree.map(lambda x: jax.lax.dynamic_index_in_dim(x, n - state.lag, 0, False), full)
+    return out, jax.tree.map(lambda x: x[1:], full)
 
 
 def foot_tilt(q_leg, theta_imu, geom: LegGeometry, side: int):
@@ -110,4 +146,4 @@ def update(cfg: SensorConfig, spec_leg: LegGeometry, state: SensorState, r: Read
     tilt_l = foot_tilt(legs[0], rpy, spec_leg, 0)
     tilt_r = foot_tilt(legs[1], rpy, spec_leg, 1)
     theta_foot = jnp.where(support == 0, tilt_l, tilt_r)
-    return SensorState(rpy, pipe), Observation(rpy, w[:2], theta_foot, r.encoders)
+    return SensorState(rpy, pipe, state.lag), Observation(rpy, w[:2], theta_foot, r.encoders)

@@ -64,8 +64,9 @@ class TrialTrace(NamedTuple):
 def run(env: PushRecoveryEnv, params, impulse_ns, push_step,
         phase_index=0, key=None, variation=None) -> tuple[TrialResult, TrialTrace]:
     """One trial (traceable: vmap it over params and pushes). `params` is a table
-    (`policy.TableParams`) or an MLP (`mlp.MLPPolicy`, deterministic). With
-    `randomize.enabled` and no `variation` given, the trial's physics is drawn from `key`."""
+    (`policy.TableParams`) or an MLP (`mlp.MLPPolicy`, deterministic). With no `variation`
+    given, the trial's physics (`randomize.enabled`) and its sensor lag
+    (`sensors.latency_max_ticks`) are drawn from `key`, else nominal."""
     cfg = env.cfg
     key = jax.random.PRNGKey(0) if key is None else key
     if variation is None:

@@ -16,10 +16,11 @@ def test_draws_stay_in_range(robot):
     cfg = RandomizeConfig(enabled=True)
     v = jax.vmap(lambda k: physics.draw_variation(robot, cfg, k))(
         jax.random.split(jax.random.PRNGKey(0), 500))
-    mass, fr, kp = (np.asarray(x) for x in v)
+    mass, fr, kp, lag = (np.asarray(x) for x in v)
     assert 0.9 <= mass.min() and mass.max() <= 1.1 and mass.std() > 0.03
     assert 0.5 <= fr.min() and fr.max() <= 1.2 and fr.max() - fr.min() > 0.5
     assert 0.85 <= kp.min() and kp.max() <= 1.15 and kp.shape == (500, robot.spec.n_joints)
+    assert not lag.any()      # the lag is the env's to draw (sensors.draw_lag)
 
 
 def test_nominal_variation_is_the_model(robot):
