@@ -13,7 +13,9 @@ the high level run by the NumPy runtime the robot uses (`pushrec_jax.runtime`). 
 `area_ns2_mjx`, `area_ns2_mujoco` and `retained` (their ratio), and the largest impulse per
 direction in each engine. Both engines use the nominal model (no domain randomisation) and
 no sensor noise; `--latency-ticks` delays every reading, the walk's and the high level's, by
-that many control ticks in both.
+that many control ticks in both. Both run one lag for every trial: a table trained over a
+range of lags (`sensors.latency_max_ticks`) is checked at the range's low end,
+`sensors.latency_ticks`, unless `--latency-ticks` names another.
 
 `none` (the bare walk, a table of zeros) and `default` (the hand-tuned `policy.default_table`)
 in place of a path score the references under the default config, as
@@ -66,9 +68,10 @@ def parse(argv):
         if args.trial_s is not None:   # cfg.validate() refuses one that ends before the push
             cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env,
                                                                    trial_s=args.trial_s))
-        if args.latency_ticks is not None:   # cfg.validate() refuses one outside 0..3
-            cfg = dataclasses.replace(cfg, sensors=dataclasses.replace(
-                cfg.sensors, latency_ticks=args.latency_ticks))
+        # One lag in both engines (MuJoCo C runs no range: evaluate.mujoco_trials).
+        lag = cfg.sensors.latency_ticks if args.latency_ticks is None else args.latency_ticks
+        cfg = dataclasses.replace(cfg, sensors=dataclasses.replace(   # validate(): 0..3
+            cfg.sensors, latency_ticks=lag, latency_max_ticks=None))
         # Both engines run the model as written: the comparison is of engines, not of draws
         # (a table trained with randomize.enabled is still evaluated nominally here).
         cfg = dataclasses.replace(cfg, randomize=dataclasses.replace(cfg.randomize,

@@ -97,6 +97,20 @@ def test_references_reach_the_runtime_as_their_tables(robot):
     assert np.any(np.asarray(policy.default_table(cfg.table).punch))
 
 
+def test_a_table_trained_over_a_range_of_lags_is_checked_at_one(robot, tmp_path):
+    """Both engines run one lag: an export trained with sensors.latency_max_ticks is checked
+    at its latency_ticks, or at --latency-ticks (the MJX half would otherwise draw a lag per
+    push where MuJoCo C runs one)."""
+    cfg = config_lib.apply_overrides(config_lib.Config(), [
+        "sensors.latency_ticks=1", "sensors.latency_max_ticks=3"]).validate()
+    path = export.save(tmp_path / "ranged.npz", cfg, robot, policy.default_table(cfg.table))
+    mod = load_script("evaluate_mujoco")
+    for argv, lag in (([], 1), (["--latency-ticks", "3"], 3), (["--latency-ticks", "0"], 0)):
+        _, _, mjx_cfg, fine = mod.parse([str(path)] + argv)
+        assert (mjx_cfg.sensors.latency_ticks, mjx_cfg.sensors.latency_max_ticks) == (lag, None)
+        assert fine.sensors == mjx_cfg.sensors
+
+
 def test_runtime_gets_its_readings_latency_ticks_late(robot):
     """With `sensors.latency_ticks` = 2, MuJoCo C's runtime reads each tick what the sensors
     read two ticks before, as the walk's feedback and the MJX trials' high level do; its first
