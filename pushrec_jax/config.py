@@ -40,6 +40,9 @@ class SimConfig:
                 f"physics steps of {self.dt_s:g} s ({n:.4g})")
 
 
+MAX_LATENCY_TICKS = 3   # the longest sensor lag, control ticks (the start states' pipe)
+
+
 @dataclasses.dataclass(frozen=True)
 class SensorConfig:
     """The robot's sensors (paper Sec. III.B): IMU filter, noise, latency."""
@@ -60,12 +63,14 @@ class SensorConfig:
             v = getattr(self, n)
             if not (math.isfinite(v) and v >= 0):
                 raise ConfigError(f"sensors.{n} must be >= 0, got {v!r}")
-        if self.latency_ticks not in (0, 1, 2, 3):
-            raise ConfigError(f"sensors.latency_ticks must be 0..3, got {self.latency_ticks!r}")
+        top = MAX_LATENCY_TICKS
+        if self.latency_ticks not in range(top + 1):
+            raise ConfigError(f"sensors.latency_ticks must be 0..{top}, got "
+                              f"{self.latency_ticks!r}")
         hi = self.latency_max_ticks
-        if hi is not None and not (isinstance(hi, int) and self.latency_ticks <= hi <= 3):
+        if hi is not None and not (isinstance(hi, int) and self.latency_ticks <= hi <= top):
             raise ConfigError(f"sensors.latency_max_ticks must be None or latency_ticks.."
-                              f"3 ({self.latency_ticks}..3), got {hi!r}")
+                              f"{top} ({self.latency_ticks}..{top}), got {hi!r}")
 
 
 @dataclasses.dataclass(frozen=True)

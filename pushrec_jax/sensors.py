@@ -23,10 +23,8 @@ import jax
 import jax.numpy as jnp
 
 from pushrec_jax import kinematics as kin
-from pushrec_jax.config import SensorConfig
+from pushrec_jax.config import MAX_LATENCY_TICKS, SensorConfig  # noqa: F401 (sensors.MAX_...)
 from pushrec_jax.robot import LegGeometry, RobotSpec
-
-MAX_LATENCY_TICKS = 3   # the longest lag `SensorConfig` accepts; the start states' pipe
 
 
 class Readings(NamedTuple):
