@@ -30,7 +30,7 @@ robot_lib.mjx()  # brax imports MJX, which prints to stdout: import it quietly f
 from brax.envs.base import Env, State  # noqa: E402
 
 from pushrec_jax import physics, policy, recovery, rollout, sensors, walk  # noqa: E402
-from pushrec_jax.config import Config
+from pushrec_jax.config import Config  # noqa: E402
 
 OBS_SIZE = 13
 ACTION_SIZE = 6
