@@ -160,6 +160,18 @@ def make_mjx_rollout(robot: Robot, cfg: Config):
     return rollout
 
 
+def make_mjx_walks(robot: Robot, cfg: Config):
+    """Jitted (params, commands (B, T), inputs (B, T)) -> Trace (B, T, ...): B closed-loop
+    walks, one per row of commands and inputs, all from the standing robot
+    (`physics.mjx_stand_data`) with one key, the walk's parameters shared. One vmapped MJX
+    call; one compile per (B, T). Notebook 01 and `tests/test_walk_sim.py` run it at
+    (4, 500), so either loads the other's program from JAX's persistent cache."""
+    one = make_mjx_rollout(robot, cfg)
+    data0 = physics.mjx_stand_data(robot)
+    key = jax.random.PRNGKey(0)
+    return jax.jit(jax.vmap(lambda p, c, i: one(p, data0, c, i, key)[2], in_axes=(None, 0, 0)))
+
+
 def mujoco_rollout(robot: Robot, cfg: Config, params, commands, inputs, key=None) -> Trace:
     """The same closed loop with MuJoCo C physics (NumPy in, NumPy out)."""
     spec, m, sim = robot.spec, robot.model, cfg.sim

@@ -123,30 +123,26 @@ def walk_batch(robot, walk_cfg):
     (params, commands (B, T), inputs (B, T)) -> Trace (B, T, ...). Compiled once per
     batch size; every walk test in the session shares it.
     """
-    from pushrec_jax import physics, rollout
+    from pushrec_jax import rollout
 
-    one = rollout.make_mjx_rollout(robot, walk_cfg)
-    data0 = physics.mjx_stand_data(robot)
-    key = jax.random.PRNGKey(0)
-    return jax.jit(jax.vmap(lambda p, c, i: one(p, data0, c, i, key)[2], in_axes=(None, 0, 0)))
+    return rollout.make_mjx_walks(robot, walk_cfg)
 
 
 # Longest first over the two workers of `make test` (pytest-xdist `--dist loadgroup`, one
 # work unit at a time: an `xdist_group` or else one test), so that no long unit starts
 # last while the other worker has nothing left. The seconds are each unit's in session 28's
-# fresh-clone check (`--durations`, summed over a group); a unit not named here costs
+# fresh-clone check (`--durations`, summed over a group; the two groups with notebooks,
+# session 34's sums before they were grouped); a unit not named here costs
 # seconds and keeps its place in collection order, after these. The Makefile passes
 # `--no-loadscope-reorder`: by default xdist puts the groups with the most tests first.
 UNIT_SECONDS = {
     "test_ppo": 540,
-    "tests/test_notebooks.py::test_runs_top_to_bottom[04_time_step_convergence]": 259,
+    "notebook_regions": 400,   # notebooks 02 and 04 (tests/test_notebooks.py: SHARES)
     "test_env": 240,
+    "test_walk_sim": 220,      # with notebook 01
     "test_train": 200,
-    "tests/test_notebooks.py::test_runs_top_to_bottom[02_stability_region]": 189,
-    "tests/test_notebooks.py::test_runs_top_to_bottom[01_walk_and_push]": 147,
     "tests/test_notebooks.py::test_runs_top_to_bottom[03_training_sweeps]": 140,
     "tests/test_sharding.py::test_four_devices_train_like_one": 123,
-    "test_walk_sim": 120,
     "tests/test_evaluate_mujoco.py::test_tiny_grid_in_both_engines": 102,
     "tests/test_evaluate_mujoco.py::test_mlp_export_in_both_engines": 85,
     "tests/test_oracle.py::test_script_end_to_end_in_mjx_and_mujoco_c": 66,

@@ -51,7 +51,17 @@ def monkeypatch_module():
     mp.undo()
 
 
-@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
+# Notebooks that run a test's program share that test's worker (an xdist group), one after
+# the other, so the second loads the program from JAX's persistent cache instead of both
+# compiling it at once: 01's four walks are `tests/test_walk_sim.py`'s (`make_mjx_walks`),
+# 04's region at dt 0.002 is 02's standing one (none and default on 16 x 4).
+SHARES = {"01_walk_and_push": "test_walk_sim", "02_stability_region": "notebook_regions",
+          "04_time_step_convergence": "notebook_regions"}
+
+
+@pytest.mark.parametrize("path", [
+    pytest.param(p, marks=pytest.mark.xdist_group(SHARES[p.stem])) if p.stem in SHARES else p
+    for p in NOTEBOOKS], ids=lambda p: p.stem)
 def test_runs_top_to_bottom(path, tmp_path, kernel_name):
     from nbclient import NotebookClient
 
