@@ -54,14 +54,17 @@ def monkeypatch_module():
 # Notebooks that run a test's program share that test's worker (an xdist group), one after
 # the other, so the second loads the program from JAX's persistent cache instead of both
 # compiling it at once: 01's four walks are `tests/test_walk_sim.py`'s (`make_mjx_walks`),
-# 04's region at dt 0.002 is 02's standing one (none and default on 16 x 4).
+# 04's region at dt 0.002 is 02's standing one (none and default on 16 x 4). A group runs in
+# this order: 04 first, since it starts at dt 0.004 while `tests/test_ppo.py`, on the other
+# worker at the same time, settles the default standing start states that 02 starts with.
 SHARES = {"01_walk_and_push": "test_walk_sim", "02_stability_region": "notebook_regions",
           "04_time_step_convergence": "notebook_regions"}
+RUN_ORDER = sorted(NOTEBOOKS, key=lambda p: p.stem != "04_time_step_convergence")
 
 
 @pytest.mark.parametrize("path", [
     pytest.param(p, marks=pytest.mark.xdist_group(SHARES[p.stem])) if p.stem in SHARES else p
-    for p in NOTEBOOKS], ids=lambda p: p.stem)
+    for p in RUN_ORDER], ids=lambda p: p.stem)
 def test_runs_top_to_bottom(path, tmp_path, kernel_name):
     from nbclient import NotebookClient
 
