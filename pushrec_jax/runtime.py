@@ -21,6 +21,14 @@ hip pitch, knee, ankle pitch, ankle roll; then arms and head); only the 12 leg j
 
 Call order matches the trial: `step` for tick k takes the readings taken after the walk's
 tick k and the walk's WS / support of that tick; its output drives tick k + 1.
+
+Readings that are not numbers (a NaN or an inf in the gyro, the accelerometer or a leg
+encoder: a dropped or garbled packet) never reach the filter or the walk. Such a tick is
+dropped: θ_IMU and the other estimates hold their last values, the high level is not asked
+(A = 0, so no strategy fires), the strategies under way go on by their clocks, and the
+output says `readings_ok=False`; `Controller.bad_ticks` counts them. What to do when they
+keep coming (stop the walk, sit down) is the robot's call. Arguments of the wrong shape or
+a WS / support / dt out of range are the caller's bug: `step` raises `ValueError` naming it.
 """
 
 from __future__ import annotations
@@ -65,6 +73,7 @@ class Output(NamedTuple):
     theta_imu: np.ndarray      # (2,) roll, pitch: what the table saw
     theta_gyro: np.ndarray     # (2,)
     theta_foot: np.ndarray     # (2,)
+    readings_ok: bool = True   # False: a non-finite reading, this tick was dropped
 
 
 def _rot_x(a):
@@ -172,6 +181,8 @@ class Controller:
         self.step_target = np.zeros(2)
         self.swing_leg = -1
         self.step_started = False
+        self.bad_ticks = 0                 # ticks dropped for a non-finite reading
+        self._held = None                  # (θ_gyro, θ_foot, hip_q) of the last good tick
 
     # --- the pieces, each the NumPy twin of a JAX function ---------------------------------
     def observe(self, gyro, accel, joint_angles, support: int, dt_s: float):
@@ -265,13 +276,23 @@ class Controller:
              ) -> Output:
         """One control tick (dt_s defaults to 1 / the export's control rate)."""
         dt = 1.0 / self.control_hz if dt_s is None else float(dt_s)
-        ws, support = int(walk_phase.ws), int(walk_phase.support)
-        theta_imu, theta_gyro, theta_foot = self.observe(gyro, accel, joint_angles, support, dt)
-        ps_hip = (self.hip_phase == GOING).astype(np.int64)
-        p_aux, theta_target, x_capture = self.act(theta_imu, theta_gyro, theta_foot, ws, ps_hip,
-                                                  self.ps_step)
-        q = np.asarray(joint_angles, np.float64)
+        w, a, q, ws, support = _check_step_args(gyro, accel, joint_angles, walk_phase, dt)
+        readings_ok = bool(np.isfinite(w).all() and np.isfinite(a).all()
+                           and np.isfinite(q[:12]).all())
         hip_q = np.array([(q[2] + q[8]) / 2, (q[1] + q[7]) / 2])
+        if readings_ok:
+            theta_imu, theta_gyro, theta_foot = self.observe(w, a, q, support, dt)
+            self._held = (theta_gyro, theta_foot, hip_q)
+            ps_hip = (self.hip_phase == GOING).astype(np.int64)
+            p_aux, theta_target, x_capture = self.act(theta_imu, theta_gyro, theta_foot, ws,
+                                                      ps_hip, self.ps_step)
+        else:   # dropped: hold the estimates, ask nothing of the high level
+            self.bad_ticks += 1
+            zero = np.zeros(2)
+            theta_imu = zero if self.rpy is None else self.rpy.copy()
+            theta_gyro, theta_foot, hip_q = (zero, zero, zero) if self._held is None \
+                else self._held
+            p_aux, theta_target, x_capture = zero, zero, zero
         # recovery.falling_y: the lateral tilt τ seconds ahead, toward +y.
         fall_y = -(theta_imu[0] + np.float32(self.tau_s) * theta_gyro[0])
         pending, update, hip_offset, level, _ = self.strategies(theta_target, x_capture, hip_q,
@@ -279,4 +300,30 @@ class Controller:
         return Output(p_aux, theta_target, x_capture, (self.hip_phase == GOING).astype(np.int64),
                       bool(self.ps_step), int(self.swing_leg), bool(pending),
                       self.step_target.copy(), update, hip_offset, self.swing_kp_scale, level,
-                      theta_imu, theta_gyro, theta_foot)
+                      theta_imu, theta_gyro.copy(), theta_foot.copy(), readings_ok)
+
+
+def _check_step_args(gyro, accel, joint_angles, walk_phase, dt):
+    """`Controller.step`'s arguments as float64 arrays and ints, or a ValueError naming the
+    one that is wrong (non-finite readings pass: `step` drops those ticks)."""
+    def vector(name, x, n, what, at_least=False):
+        v = np.asarray(x, np.float64)
+        if v.ndim != 1 or (v.size < n if at_least else v.size != n):
+            raise ValueError(f"runtime.Controller.step: {name} must be {what}, got shape "
+                             f"{v.shape}")
+        return v
+    w = vector("gyro", gyro, 3, "3 body rates (rad/s, x y z)")
+    a = vector("accel", accel, 3, "3 specific forces (m/s^2, x y z)")
+    q = vector("joint_angles", joint_angles, 12, "the joint angles in role order, at least the "
+               "12 leg joints", at_least=True)
+    ws, support = int(walk_phase.ws), int(walk_phase.support)
+    if ws not in (STOP, DS1, SS, DS2):
+        raise ValueError(f"runtime.Controller.step: walk_phase.ws must be 0-3 (STOP, DS1, SS, "
+                         f"DS2), got {walk_phase.ws}")
+    if support not in (LEFT, RIGHT):
+        raise ValueError(f"runtime.Controller.step: walk_phase.support must be 0 (left) or 1 "
+                         f"(right), got {walk_phase.support}")
+    if not (dt > 0 and math.isfinite(dt)):
+        raise ValueError(f"runtime.Controller.step: dt_s must be a positive number of "
+                         f"seconds, got {dt}")
+    return w, a, q, ws, support

@@ -3,6 +3,7 @@ and along recorded MJX trials), and exports it must refuse."""
 
 import subprocess
 import sys
+from pathlib import Path
 from typing import NamedTuple
 
 import jax
@@ -170,3 +171,78 @@ def test_runtime_refuses_corrupt_and_foreign_exports(robot, tmp_path):
     np.savez(other, **arrays)
     with pytest.raises(export.ExportError, match="robot_mjcf_sha256"):
         runtime.Controller.load(other, robot)
+
+
+# --- readings the robot's bus can hand over: non-finite ones, and the caller's bugs ------------
+
+ROBOT_TABLE = Path(__file__).resolve().parent.parent / "assets" / "tables" / "merged_tune.npz"
+GRAVITY = np.array([0.0, 0.0, 9.81])
+STAND = runtime.WalkPhase(runtime.STOP, runtime.LEFT, False)
+
+
+def _pushed(robot):
+    """The robot's table after a pitch-rate push: the hip bend and the capture step under way."""
+    ctl = runtime.Controller.load(ROBOT_TABLE, robot)
+    for k in range(8):
+        ctl.step(np.array([0.0, 2.0 if k >= 4 else 0.0, 0.0]), GRAVITY, np.zeros(20), STAND)
+    assert ctl.hip_phase[0] == runtime.GOING and ctl.ps_step      # both strategies fired
+    return ctl
+
+
+@pytest.mark.parametrize("which", ["gyro", "accel", "leg joint"])
+@pytest.mark.parametrize("bad", [np.nan, np.inf])
+def test_a_non_finite_reading_drops_the_tick(robot, which, bad):
+    ctl = _pushed(robot)
+    gyro, accel, q = np.array([0.0, 2.0, 0.0]), GRAVITY.copy(), np.zeros(20)
+    {"gyro": gyro, "accel": accel, "leg joint": q}[which][1] = bad
+    rpy, clock, target = ctl.rpy.copy(), ctl.hip_time.copy(), ctl.step_target.copy()
+    out = ctl.step(gyro, accel, q, STAND)
+    assert not out.readings_ok and ctl.bad_ticks == 1
+    for name, v in out._asdict().items():                      # nothing non-finite comes out
+        assert np.isfinite(np.asarray(v, np.float64)).all(), name
+    np.testing.assert_array_equal(ctl.rpy, rpy)                 # the filter held its estimate
+    np.testing.assert_array_equal(out.theta_imu, rpy)
+    for a in (out.p_aux, out.theta_target, out.x_capture):      # the table was not asked
+        np.testing.assert_array_equal(a, 0.0)
+    # The strategies under way go on by their clocks: the hip bend and the step's target.
+    np.testing.assert_allclose(ctl.hip_time, clock + np.float32(0.02), atol=1e-6)
+    assert out.ps_hip[0] == 1 and out.ps_step and out.hip_offset[0] < 0
+    np.testing.assert_array_equal(out.step_target, target)
+    # The next good reading is filtered from the held estimate.
+    again = ctl.step(np.array([0.0, 2.0, 0.0]), GRAVITY, np.zeros(20), STAND)
+    assert again.readings_ok and ctl.bad_ticks == 1 and not np.allclose(again.theta_imu, rpy)
+
+
+def test_only_the_leg_encoders_are_checked(robot):
+    ctl = runtime.Controller.load(ROBOT_TABLE, robot)
+    q = np.zeros(20)
+    q[12:] = np.nan                                             # arms and head: not read
+    assert ctl.step(np.zeros(3), GRAVITY, q, STAND).readings_ok and ctl.bad_ticks == 0
+
+
+def test_a_bad_first_reading_leaves_the_filter_unstarted(robot):
+    ctl = runtime.Controller.load(ROBOT_TABLE, robot)
+    out = ctl.step(np.full(3, np.nan), GRAVITY, np.zeros(20), STAND)
+    assert not out.readings_ok and ctl.rpy is None
+    np.testing.assert_array_equal(out.theta_imu, 0.0)
+    tilted = np.array([0.0, 9.81 * np.sin(0.1), 9.81 * np.cos(0.1)])   # rolled 0.1 rad
+    fresh = runtime.Controller.load(ROBOT_TABLE, robot)
+    np.testing.assert_array_equal(ctl.step(np.zeros(3), tilted, np.zeros(20), STAND).theta_imu,
+                                  fresh.step(np.zeros(3), tilted, np.zeros(20), STAND).theta_imu)
+
+
+@pytest.mark.parametrize("args, match", [
+    ((np.zeros(2), GRAVITY, np.zeros(20), STAND, None), r"gyro must be 3 .* got shape \(2,\)"),
+    ((np.zeros(3), np.zeros((1, 3)), np.zeros(20), STAND, None), r"accel must be 3 .* \(1, 3\)"),
+    ((np.zeros(3), GRAVITY, np.zeros(10), STAND, None), r"joint_angles .* 12 leg joints"),
+    ((np.zeros(3), GRAVITY, np.zeros(20), runtime.WalkPhase(4, 0, False), None), r"ws must be"),
+    ((np.zeros(3), GRAVITY, np.zeros(20), runtime.WalkPhase(0, 2, False), None),
+     r"support must be 0 \(left\) or 1"),
+    ((np.zeros(3), GRAVITY, np.zeros(20), STAND, 0.0), r"dt_s must be a positive"),
+    ((np.zeros(3), GRAVITY, np.zeros(20), STAND, float("nan")), r"dt_s must be a positive"),
+])
+def test_step_refuses_the_callers_mistakes(robot, args, match):
+    ctl = runtime.Controller.load(ROBOT_TABLE, robot)
+    with pytest.raises(ValueError, match=match):
+        ctl.step(*args)
+    assert ctl.rpy is None and ctl.bad_ticks == 0               # and changes nothing
