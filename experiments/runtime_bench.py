@@ -48,8 +48,8 @@ G = 9.81
 
 def parse(argv):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--params", default=str(ROOT / "assets" / "tables" / "merged_tune.npz"),
-                   metavar="PATH.npz", help="an export (default: the robot's table)")
+    p.add_argument("--params", default=None, metavar="PATH.npz",
+                   help="an export (default: the robot's table, assets/tables/tables.json)")
     p.add_argument("--walk", choices=("stop", "walking"), default="stop",
                    help="the walk state the readings come with")
     p.add_argument("--ticks", type=int, default=5000, help="timed ticks (after 100 warm-up)")
@@ -66,6 +66,11 @@ def parse(argv):
                   f"{args.push_every_s}\n")
     if not (args.push_rad_s >= 0 and math.isfinite(args.push_rad_s)):
         p.exit(2, f"runtime_bench: --push-rad-s must be >= 0, got {args.push_rad_s}\n")
+    if args.params is None:
+        try:
+            args.params = str(export_lib.robot_table())
+        except export_lib.ExportError as err:
+            p.exit(2, f"runtime_bench: {err}\n")
     if not Path(args.params).is_file():
         p.exit(2, f"runtime_bench: --params {args.params}: no such file\n")
     t0 = time.perf_counter()

@@ -76,6 +76,28 @@ class Export(NamedTuple):
                 2 if self.use["ps_hip"] else 1, 2 if self.use["ps_step"] else 1)
 
 
+# The learned tables kept in the repo and their manifest; its `robot` entry names the one the
+# robot should run (assets/tables/README.md).
+TABLES_DIR = Path(__file__).resolve().parent.parent / "assets" / "tables"
+
+
+def robot_table(tables_dir: str | os.PathLike = TABLES_DIR) -> Path:
+    """The export the robot should run: the file `tables.json`'s `robot` entry names."""
+    manifest = Path(tables_dir) / "tables.json"
+    try:
+        tables = json.loads(manifest.read_text())
+        name = tables["robot"]["table"]
+    except (OSError, ValueError, KeyError, TypeError):
+        raise ExportError(f"{manifest}: not a readable manifest with a robot entry") from None
+    try:
+        path = Path(tables_dir) / tables["tables"][name]["file"]
+    except (KeyError, TypeError):
+        raise ExportError(f"{manifest}: robot table {name!r} is not among its tables") from None
+    if not path.is_file():
+        raise ExportError(f"{manifest}: the robot table {path.name} is not there")
+    return path
+
+
 def mjcf_sha256(mjcf: str | os.PathLike) -> str:
     """sha256 over the MJCF file and the files it includes (in order of inclusion)."""
     h = hashlib.sha256()

@@ -3,7 +3,6 @@ and along recorded MJX trials), and exports it must refuse."""
 
 import subprocess
 import sys
-from pathlib import Path
 from typing import NamedTuple
 
 import jax
@@ -175,7 +174,7 @@ def test_runtime_refuses_corrupt_and_foreign_exports(robot, tmp_path):
 
 # --- readings the robot's bus can hand over: non-finite ones, and the caller's bugs ------------
 
-ROBOT_TABLE = Path(__file__).resolve().parent.parent / "assets" / "tables" / "merged_tune.npz"
+ROBOT_TABLE = export.robot_table()
 GRAVITY = np.array([0.0, 0.0, 9.81])
 STAND = runtime.WalkPhase(runtime.STOP, runtime.LEFT, False)
 

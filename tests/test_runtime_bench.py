@@ -36,7 +36,7 @@ def mlp_export(path, robot):
 
 @pytest.mark.parametrize("kind, walk", [("table", "stop"), ("mlp", "walking")])
 def test_times_every_tick_without_jax(kind, walk, robot, tmp_path):
-    params = (ROOT / "assets" / "tables" / "merged_tune.npz" if kind == "table"
+    params = (export.robot_table() if kind == "table"
               else mlp_export(tmp_path / "mlp.npz", robot))
     r = bench("--params", str(params), "--walk", walk, "--ticks", "300", "--json")
     assert r.returncode == 0, r.stderr
@@ -54,10 +54,12 @@ def test_times_every_tick_without_jax(kind, walk, robot, tmp_path):
 
 
 def test_no_push_no_strategy(tmp_path):
-    """With the pushes at 0 rad/s the robot's table stands still: nothing fires."""
+    """With the pushes at 0 rad/s the robot's table (the default) stands still: nothing
+    fires."""
     r = bench("--push-rad-s", "0", "--ticks", "200", "--json")
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout)
+    assert Path(out["params"]) == export.robot_table()      # tables.json's robot entry
     assert out["capture_steps"] == 0 and out["hip_bends"] == 0
 
 
@@ -76,7 +78,7 @@ def test_bad_input_exits_2_with_one_line(args, words):
 
 def test_a_truncated_export_is_refused_naming_it(tmp_path):
     cut = tmp_path / "cut.npz"
-    cut.write_bytes((ROOT / "assets" / "tables" / "merged_tune.npz").read_bytes()[:300])
+    cut.write_bytes(export.robot_table().read_bytes()[:300])
     r = bench("--params", str(cut))
     assert r.returncode == 2
     lines = r.stderr.strip().splitlines()

@@ -28,6 +28,20 @@ def test_the_manifest_lists_every_committed_table_and_names_the_robots():
             assert walk in ("stop", "forward") and area > 0, name
 
 
+def test_robot_table_is_the_manifests_and_a_bad_manifest_is_refused(tmp_path):
+    assert export.robot_table() == TABLES / MANIFEST["tables"][MANIFEST["robot"]["table"]]["file"]
+    (tmp_path / "tables.json").write_text(json.dumps({"robot": {"table": "gone"}, "tables": {}}))
+    with pytest.raises(export.ExportError, match=r"tables.json: robot table 'gone' is not"):
+        export.robot_table(tmp_path)
+    (tmp_path / "tables.json").write_text(json.dumps(
+        {"robot": {"table": "t"}, "tables": {"t": {"file": "t.npz"}}}))
+    with pytest.raises(export.ExportError, match=r"tables.json: the robot table t.npz is not"):
+        export.robot_table(tmp_path)
+    (tmp_path / "tables.json").write_text("{")
+    with pytest.raises(export.ExportError, match=r"tables.json: not a readable manifest"):
+        export.robot_table(tmp_path)
+
+
 @pytest.mark.parametrize("name,entry", ENTRIES, ids=[n for n, _ in ENTRIES])
 def test_a_committed_table_loads_for_this_robot_and_steps_the_runtime(robot, name, entry):
     ex = export.load(TABLES / entry["file"], robot)   # the MJCF hash too
