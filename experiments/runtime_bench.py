@@ -19,7 +19,8 @@ robot's walk reports it. The first 100 ticks warm up and are not timed.
 
 --json prints one JSON object: params, policy_kind, control_hz, budget_us, ticks, mean_us,
 p50_us, p99_us, max_us, p99_share (p99 / budget), load_ms (`Controller.load`), capture_steps
-and hip_bends (how often those branches fired), python, numpy, machine, and jax_imported
+and hip_bends (how often those branches fired), hip_offset_max_rad (the largest hip joint
+offset asked for), python, numpy, machine, and jax_imported
 (whether JAX got imported on the way: false, since the runtime needs none).
 """
 
@@ -129,6 +130,7 @@ def run(args) -> dict:
     step_ticks = max(1, int(round(ex.walk_t_step_s / dt)))
     on_capture_until = -1
     capture_steps = hip_bends = 0
+    hip_max = 0.0
     ns = np.empty(args.ticks, np.int64)
     for k in range(n):
         phase = runtime.WalkPhase(int(ws[k]), int(support[k]), k < on_capture_until)
@@ -141,6 +143,7 @@ def run(args) -> dict:
             on_capture_until = k + 1 + step_ticks
             capture_steps += 1
         hip_bends += int(np.any(out.ps_hip))
+        hip_max = max(hip_max, float(np.max(np.abs(out.hip_offset))))
     us = ns / 1e3
     budget = 1e6 / ctl.control_hz
     p99 = float(np.percentile(us, 99))
@@ -151,6 +154,7 @@ def run(args) -> dict:
         "p99_us": round(p99, 1), "max_us": round(float(us.max()), 1),
         "p99_share": round(p99 / budget, 5), "load_ms": round(args.load_ms, 2),
         "capture_steps": capture_steps, "hip_bends": hip_bends,
+        "hip_offset_max_rad": round(hip_max, 5),
         "python": platform.python_version(), "numpy": np.__version__,
         "machine": platform.machine(), "jax_imported": "jax" in sys.modules,
     }
@@ -167,8 +171,9 @@ def main(argv=None) -> int:
         print(f"Controller.step over {r['ticks']} ticks: mean {r['mean_us']:.1f} µs, "
               f"p50 {r['p50_us']:.1f}, p99 {r['p99_us']:.1f} ({r['p99_share']:.2%} of the "
               f"tick), max {r['max_us']:.1f}; load {r['load_ms']:.1f} ms")
-        print(f"capture steps {r['capture_steps']}, ticks with a hip bend {r['hip_bends']}; "
-              f"Python {r['python']}, NumPy {r['numpy']}, {r['machine']}")
+        print(f"capture steps {r['capture_steps']}, ticks with a hip bend {r['hip_bends']} "
+              f"(at most {r['hip_offset_max_rad']:.4f} rad); Python {r['python']}, NumPy "
+              f"{r['numpy']}, {r['machine']}")
     return 0
 
 

@@ -54,13 +54,17 @@ def test_times_every_tick_without_jax(kind, walk, robot, tmp_path):
 
 
 def test_no_push_no_strategy(tmp_path):
-    """With the pushes at 0 rad/s the robot's table (the default) stands still: nothing
-    fires."""
+    """With the pushes at 0 rad/s the robot's table (the default) stands still: no capture
+    step, and the hips move less than 0.01 rad. (Its STOP cells bend the hips in proportion
+    to θ_IMU's pitch from zero, so the readings' noise moves them a little: 0.0076 rad at
+    most, session 35; the table before it, merged_tune.npz, not at all.)"""
     r = bench("--push-rad-s", "0", "--ticks", "200", "--json")
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout)
     assert Path(out["params"]) == export.robot_table()      # tables.json's robot entry
-    assert out["capture_steps"] == 0 and out["hip_bends"] == 0
+    assert out["capture_steps"] == 0 and out["hip_offset_max_rad"] < 0.01
+    pushed = json.loads(bench("--ticks", "200", "--json").stdout)
+    assert pushed["capture_steps"] > 0 and pushed["hip_offset_max_rad"] > 0.03
 
 
 @pytest.mark.parametrize("args, words", [
