@@ -13,6 +13,8 @@
 #       # smaller step (train.init, session 17)
 #   T=570 STAND_TUNE_EPISODES=200 STAND_EPISODES=80 SEED1_EPISODES=0 bash experiments/gpu_tables.sh
 #       # the robot's table's STOP cells trained on standing pushes (es.learn_ws, session 20)
+#   T=570 STAND_LONG_EPISODES=200 STAND_EPISODES=80 SEED1_EPISODES=0 bash experiments/gpu_tables.sh
+#       # the same from the robot's table since session 35, merged_tune_long.npz
 #
 # Each run goes on from where the repo's experiments/gpu_runs/<name>/ left it (the
 # checkpoint, config and metrics of the last device call that got a machine), or from
@@ -102,6 +104,12 @@ take_on gpu_stand_base "${STAND_EPISODES:-100}"
 # (session 20). Not asked for unless STAND_TUNE_EPISODES is set.
 take_on gpu_stand_tune "${STAND_TUNE_EPISODES:-0}" --set train.checkpoint_every=5 \
     --set train.init=assets/tables/merged_tune.npz --set 'es.learn_ws=["STOP"]' \
+    --set es.sigma=0.1 --set es.learning_rate=0.02
+# The same for the robot's table since session 35 (assets/tables/merged_tune_long.npz: the
+# walking fine-tune's episode-530 table with merged_tune_stand.npz's STOP cells): its STOP
+# cells trained on with its new walking cells. Not asked for unless STAND_LONG_EPISODES is set.
+take_on gpu_stand_long "${STAND_LONG_EPISODES:-0}" --set train.checkpoint_every=5 \
+    --set train.init=assets/tables/merged_tune_long.npz --set 'es.learn_ws=["STOP"]' \
     --set es.sigma=0.1 --set es.learning_rate=0.02
 # A second walking seed (session 15): how wide the spread of 300-episode walking runs is
 # (session 9's reached 1.50x the bare walk, session 14's gpu_forward 1.44x).

@@ -8,6 +8,8 @@ import subprocess
 import tarfile
 from pathlib import Path
 
+import pytest
+
 SCRIPT = Path(__file__).resolve().parent.parent / "experiments" / "gpu_tables.sh"
 
 # train_es.py: records its arguments, writes a checkpoint, then a summary unless the run
@@ -143,16 +145,21 @@ def test_the_fine_tune_runs_only_when_asked_and_starts_from_the_merged_table(tmp
     assert (tmp_path / "experiments" / "gpu_runs" / "gpu_forward_tune" / "summary.json").is_file()
 
 
-def test_the_standing_tune_runs_only_when_asked_and_learns_only_the_stop_cells(tmp_path):
+@pytest.mark.parametrize("run, episodes, start", [
+    ("gpu_stand_tune", "STAND_TUNE_EPISODES", "merged_tune.npz"),
+    ("gpu_stand_long", "STAND_LONG_EPISODES", "merged_tune_long.npz")])
+def test_a_standing_tune_runs_only_when_asked_and_learns_only_the_stop_cells(
+        tmp_path, run, episodes, start):
     _, stdout = _run(tmp_path, 570)
-    assert "gpu_stand_tune: not asked for (0 episodes)" in stdout
-    assert not (tmp_path / "runs" / "gpu_stand_tune").exists()
-    _, stdout = _run(tmp_path, 571, STAND_TUNE_EPISODES="150", STAND_EPISODES="0",
-                     SEED1_EPISODES="0")
-    [tune] = _calls(tmp_path, "gpu_stand_tune")
+    assert f"{run}: not asked for (0 episodes)" in stdout
+    assert not (tmp_path / "runs" / run).exists()
+    _, stdout = _run(tmp_path, 571, STAND_EPISODES="0", SEED1_EPISODES="0",
+                     **{episodes: "150"})
+    [tune] = _calls(tmp_path, run)
     assert tune[tune.index("--episodes") + 1] == "150" and "--resume" not in tune
-    for flag in ("train.init=assets/tables/merged_tune.npz", 'es.learn_ws=["STOP"]',
+    for flag in (f"train.init=assets/tables/{start}", 'es.learn_ws=["STOP"]',
                  "es.sigma=0.1", "es.learning_rate=0.02"):
         assert flag in tune
     assert "env.walk=forward" not in tune               # standing pushes
-    assert (tmp_path / "experiments" / "gpu_runs" / "gpu_stand_tune" / "summary.json").is_file()
+    assert (tmp_path / "calls").read_text().split()[-1] == f"runs/{run}"   # after walking
+    assert (tmp_path / "experiments" / "gpu_runs" / run / "summary.json").is_file()
