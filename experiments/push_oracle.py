@@ -30,7 +30,9 @@ import sys
 import time
 from pathlib import Path
 
-ROBOT_TABLE = str(Path(__file__).resolve().parent.parent / "assets" / "tables"
+# The start of docs/RECOVERY.md's runs (session 27): the robot's table then. The robot's table
+# since session 35 is export.robot_table(); pass it as --params to start from it.
+START_TABLE = str(Path(__file__).resolve().parent.parent / "assets" / "tables"
                   / "merged_tune.npz")
 
 
@@ -60,8 +62,9 @@ def parse(argv):
     from pushrec_jax.config import ConfigError
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--params", default=ROBOT_TABLE, metavar="PATH.npz|none|default",
-                   help="the table every search starts from (default: the robot's)")
+    p.add_argument("--params", default=START_TABLE, metavar="PATH.npz|none|default",
+                   help="the table every search starts from (default: merged_tune.npz, the "
+                        "robot's table in sessions 19-34, as docs/RECOVERY.md ran it)")
     p.add_argument("--pushes", required=True, metavar="DEG@NS,...")
     p.add_argument("--iterations", type=int, default=25)
     p.add_argument("--pairs", type=int, default=16, help="antithetic pairs per iteration")
