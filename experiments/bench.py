@@ -54,7 +54,7 @@ def parse_args(argv):
     p.add_argument("--json", action="store_true", help="print one JSON object")
     args = p.parse_args(argv)
     from pushrec_jax import config as config_lib
-    from pushrec_jax import train
+    from pushrec_jax.learn import train
 
     try:   # bad overrides fail here, before anything compiles
         args.cfg = config_lib.apply_overrides(config_lib.Config(), args.set).validate()
@@ -118,8 +118,8 @@ def bare_physics(robot, n_worlds: int, n_steps: int, repeats: int):
     import jax
     import jax.numpy as jnp
 
-    from pushrec_jax import physics
-    from pushrec_jax import robot as robot_lib
+    from pushrec_jax.sim import physics
+    from pushrec_jax.sim import robot as robot_lib
 
     mjx = robot_lib.mjx()
     model = robot.mjx_model
@@ -140,7 +140,8 @@ def push_trials(env, n_worlds: int, repeats: int):
     """(compile s, physics steps/s, trials/s) of full trials, CANDIDATES x pushes."""
     import jax
 
-    from pushrec_jax import policy, trial
+    from pushrec_jax.control import policy
+    from pushrec_jax.task import trial
 
     base = policy.default_table(env.cfg.table)
     keys = jax.random.split(jax.random.PRNGKey(1), CANDIDATES)
@@ -159,7 +160,7 @@ def ppo_env(env, n_worlds: int, repeats: int):
     (auto-reset drawing a new push), `n_worlds` envs, one trial's ticks of random actions."""
     import jax
 
-    from pushrec_jax import ppo
+    from pushrec_jax.learn import ppo
 
     wrapped = ppo.wrap_for_training(env, episode_length=env.n_ticks)
     state = jax.jit(wrapped.reset)(jax.random.split(jax.random.PRNGKey(3), n_worlds))
@@ -203,7 +204,7 @@ def cpu_peer(robot, n_worlds: int, n_steps: int):
 
 def train_step_compile(cfg, robot):
     """(compile s, warm episode s, trials per episode) of `Trainer.train_step` at `cfg`."""
-    from pushrec_jax import train
+    from pushrec_jax.learn import train
 
     trainer = train.Trainer(cfg, robot)
     state = trainer.init()
@@ -235,9 +236,9 @@ def main(argv=None) -> int:
         enable_compilation_cache()
     import jax
 
-    from pushrec_jax import robot as robot_lib
-    from pushrec_jax import train
-    from pushrec_jax.env import PushRecoveryEnv
+    from pushrec_jax.learn import train
+    from pushrec_jax.sim import robot as robot_lib
+    from pushrec_jax.task.env import PushRecoveryEnv
 
     gpu = jax.default_backend() != "cpu"
     sizes = args.sizes or ([4096, 16384, 65536] if gpu else [256])
@@ -318,7 +319,7 @@ def main(argv=None) -> int:
 def _robot_for(cfg, robot):
     """`robot`, or the same model at `cfg`'s time step (the `gpu` preset runs at 0.004 s
     where the physics rows run at `--set sim.dt_s`, 0.002 s by default)."""
-    from pushrec_jax import robot as robot_lib
+    from pushrec_jax.sim import robot as robot_lib
 
     if abs(robot.model.opt.timestep - cfg.sim.dt_s) < 1e-12:
         return robot

@@ -121,10 +121,12 @@ def main(argv=None) -> int:
     import jax.numpy as jnp
     import numpy as np
 
-    from pushrec_jax import evaluate, export, runtime, trial
     from pushrec_jax import config as config_lib
-    from pushrec_jax import robot as robot_lib
-    from pushrec_jax.env import PushRecoveryEnv
+    from pushrec_jax.deploy import export, runtime
+    from pushrec_jax.eval import evaluate
+    from pushrec_jax.sim import robot as robot_lib
+    from pushrec_jax.task import trial
+    from pushrec_jax.task.env import PushRecoveryEnv
 
     t0 = time.perf_counter()
     base = config_lib.Config()

@@ -9,7 +9,7 @@
 
 The same push trials as training, twice: in MJX at the training time step (the high level
 in JAX), and in MuJoCo C (`mujoco.mj_step`) at a finer step (`--dt`, default 0.0005 s) with
-the high level run by the NumPy runtime the robot uses (`pushrec_jax.runtime`). Prints
+the high level run by the NumPy runtime the robot uses (`pushrec_jax.deploy.runtime`). Prints
 `area_ns2_mjx`, `area_ns2_mujoco` and `retained` (their ratio), and the largest impulse per
 direction in each engine. Both engines use the nominal model (no domain randomisation) and
 no sensor noise; `--latency-ticks` delays every reading, the walk's and the high level's, by
@@ -36,8 +36,8 @@ REFERENCES = ("none", "default")
 
 def parse(argv):
     from pushrec_jax import config as config_lib
-    from pushrec_jax import export
     from pushrec_jax.config import ConfigError
+    from pushrec_jax.deploy import export
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("params", metavar="PATH.npz",
@@ -91,7 +91,7 @@ def parse(argv):
 def reference_controller(cfg, robot, table):
     """The robot runtime for a reference table (`none`, `default`), through the same export
     file a trained table would come in (`evaluate.table_controller`)."""
-    from pushrec_jax import evaluate
+    from pushrec_jax.eval import evaluate
 
     return evaluate.table_controller(cfg, robot, table)
 
@@ -103,9 +103,11 @@ def main(argv=None) -> int:
     enable_compilation_cache()
     import jax
 
-    from pushrec_jax import env as env_lib
-    from pushrec_jax import evaluate, runtime, trial
-    from pushrec_jax import robot as robot_lib
+    from pushrec_jax.deploy import runtime
+    from pushrec_jax.eval import evaluate
+    from pushrec_jax.sim import robot as robot_lib
+    from pushrec_jax.task import env as env_lib
+    from pushrec_jax.task import trial
 
     t0 = time.perf_counter()
     env = env_lib.PushRecoveryEnv(cfg)

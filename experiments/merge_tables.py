@@ -31,7 +31,7 @@ def main(argv=None) -> int:
     p.add_argument("--out", required=True, metavar="PATH.npz")
     p.add_argument("--json", action="store_true")
     args = p.parse_args(sys.argv[1:] if argv is None else argv)
-    from pushrec_jax import export
+    from pushrec_jax.deploy import export
 
     out = Path(args.out)
     if out.suffix != ".npz":

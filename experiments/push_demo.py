@@ -70,7 +70,7 @@ def parse_args(argv):
 def run_mujoco(robot, n_steps, push_step, impulse):
     import mujoco
 
-    from pushrec_jax import physics
+    from pushrec_jax.sim import physics
 
     m, spec = robot.model, robot.spec
     d = mujoco.MjData(m)
@@ -88,7 +88,7 @@ def run_mjx(robot, n_steps, push_step, impulse):
     import jax
     import jax.numpy as jnp
 
-    from pushrec_jax import physics
+    from pushrec_jax.sim import physics
 
     spec, model = robot.spec, robot.mjx_model
     q_target = jnp.asarray(spec.q_stand, jnp.float32)
@@ -105,7 +105,8 @@ def run_mjx(robot, n_steps, push_step, impulse):
 
 def load_table(name, spec):
     """(table, its TableSpec): none, default, or an export written by train_es.py."""
-    from pushrec_jax import evaluate, export
+    from pushrec_jax.deploy import export
+    from pushrec_jax.eval import evaluate
 
     try:
         return evaluate.named_table(name, spec)
@@ -120,15 +121,15 @@ def run_recovery(args, cfg, impulse):
     import jax
     import jax.numpy as jnp
 
-    from pushrec_jax import env as env_lib
-    from pushrec_jax import trial
+    from pushrec_jax.task import env as env_lib
+    from pushrec_jax.task import trial
 
     table, spec = load_table(args.recovery, cfg.table)
     # The config's push is this demo's (none: at 0 s, of 0 N s), inside its --seconds.
     cfg = dataclasses.replace(cfg, table=spec, env=dataclasses.replace(
         cfg.env, walk=args.walk, trial_s=args.seconds), push=dataclasses.replace(
         cfg.push, time_s=args.push_time_s if args.impulse_ns > 0 else 0.0))
-    from pushrec_jax import evaluate
+    from pushrec_jax.eval import evaluate
 
     deadband = evaluate.mlp_deadband(args.recovery)   # an MLP export: as it was trained
     if deadband is not None:
@@ -155,7 +156,7 @@ def main(argv=None) -> int:
     from pushrec_jax.jaxsetup import enable_compilation_cache
 
     enable_compilation_cache()
-    from pushrec_jax import robot as robot_lib
+    from pushrec_jax.sim import robot as robot_lib
 
     t0 = time.perf_counter()
     robot = robot_lib.load(dt_s=cfg.sim.dt_s)

@@ -26,8 +26,8 @@ from pathlib import Path
 
 def parse(argv):
     from pushrec_jax import config as config_lib
-    from pushrec_jax import export
     from pushrec_jax.config import ConfigError
+    from pushrec_jax.deploy import export
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     g = p.add_mutually_exclusive_group()
@@ -75,8 +75,10 @@ def main(argv=None) -> int:
     enable_compilation_cache()
     import jax
 
-    from pushrec_jax import env as env_lib
-    from pushrec_jax import evaluate, train, trial
+    from pushrec_jax.eval import evaluate
+    from pushrec_jax.learn import train
+    from pushrec_jax.task import env as env_lib
+    from pushrec_jax.task import trial
 
     t0 = time.perf_counter()
     env = env_lib.PushRecoveryEnv(cfg)

@@ -78,11 +78,12 @@ def main(argv=None) -> int:
     import jax
     import jax.numpy as jnp
 
-    from pushrec_jax import env as env_lib
     from pushrec_jax.jaxsetup import enable_compilation_cache
+    from pushrec_jax.task import env as env_lib
 
     enable_compilation_cache()
-    from pushrec_jax import policy, trial
+    from pushrec_jax.control import policy
+    from pushrec_jax.task import trial
 
     env = env_lib.PushRecoveryEnv(cfg)
     mags = np.arange(args.step_ns, args.max_ns + 1e-9, args.step_ns)

@@ -24,8 +24,8 @@ import sys
 
 
 def parse(argv):
-    from pushrec_jax import train
     from pushrec_jax.config import ConfigError
+    from pushrec_jax.learn import train
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--preset", default="quick", help=f"one of {', '.join(train.PRESETS)}")
@@ -55,9 +55,9 @@ def parse(argv):
 
 def main(argv=None) -> int:
     args, cfg, out = parse(sys.argv[1:] if argv is None else argv)
-    from pushrec_jax import checkpoint, train
     from pushrec_jax.config import ConfigError
     from pushrec_jax.jaxsetup import enable_compilation_cache
+    from pushrec_jax.learn import checkpoint, train
 
     enable_compilation_cache()
     if args.distributed:

@@ -67,7 +67,7 @@ def parse_args(argv):
                         "export and score as usual (--restore continues it)")
     args = p.parse_args(argv)
     from pushrec_jax import config as config_lib
-    from pushrec_jax import train
+    from pushrec_jax.learn import train
 
     try:
         if args.preset not in PRESETS:
@@ -81,7 +81,7 @@ def parse_args(argv):
             ppo_cfg["seed"] = args.seed
         restore = None
         if args.restore is not None:
-            from pushrec_jax import ppo
+            from pushrec_jax.learn import ppo
 
             restore = ppo.load_restore(args.restore, ppo_cfg, cfg)
         out = train.check_out_dir(args.out or f"runs/ppo_{args.preset}")
@@ -162,7 +162,7 @@ def main(argv=None) -> int:
     from pushrec_jax.jaxsetup import enable_compilation_cache
 
     enable_compilation_cache()
-    from pushrec_jax import ppo
+    from pushrec_jax.learn import ppo
 
     summary = ppo.run(cfg, ppo_cfg, out, progress=not args.no_progress,
                       figure=not args.no_figure, restore=args.restored,

@@ -54,8 +54,9 @@ def main(argv=None) -> int:
     enable_compilation_cache()
     import jax
 
-    from pushrec_jax import physics, rollout, walk
-    from pushrec_jax import robot as robot_lib
+    from pushrec_jax.control import rollout, walk
+    from pushrec_jax.sim import physics
+    from pushrec_jax.sim import robot as robot_lib
 
     t0 = time.perf_counter()
     robot = robot_lib.load(dt_s=cfg.sim.dt_s)
@@ -77,7 +78,7 @@ def main(argv=None) -> int:
               **{k: (round(v, 4) if isinstance(v, float) else v) for k, v in report.items()},
               "wall_s": round(time.perf_counter() - t0, 2)}
     if args.figure:
-        from pushrec_jax import figures
+        from pushrec_jax.eval import figures
         figures.plot_walk(trace, dt, robot.spec, args.figure,
                           f"walking at vx={args.vx} m/s, {args.seconds:g} s ({args.engine})")
     if args.json:

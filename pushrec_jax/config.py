@@ -140,6 +140,7 @@ class WalkConfig:
 
 # The walk states WS (paper §III.A), in the order of the table's WS axis (walk.py).
 WS_NAMES = ("STOP", "DS1", "SS", "DS2")
+STOP, DS1, SS, DS2 = range(len(WS_NAMES))   # the walk state WS (eq. 7) as an index
 
 
 @dataclasses.dataclass(frozen=True)
@@ -412,28 +413,6 @@ class Config:
             raise ConfigError("es.hold_off=true with train.init=zeros leaves nothing to learn "
                               "(every entry of the zero table is off)")
         return self
-
-
-def init_table_spec(path: str, table: TableSpec) -> TableSpec:
-    """Check that `path` (train.init) is a table export whose bins are `table`'s.
-
-    Not part of `Config.validate`: an export's config names the file it started from, and
-    the export must load where that file is not (the robot, another checkout)."""
-    from pushrec_jax import export
-
-    try:
-        ex = export.load(path)
-        if ex.policy_kind != "table":
-            raise export.ExportError(f"policy_kind is {ex.policy_kind!r}, not 'table'")
-    except export.ExportError as err:
-        raise ConfigError(f"train.init={path}: {err}") from None
-    spec = export.table_spec(ex)
-    if spec != table:
-        what = (f"cells {ex.cells()}, this config's {table.cells}" if ex.cells() != table.cells
-                else "other bin edges than this config's table")
-        raise ConfigError(f"train.init={path}: its table has {what}; set table.* to match "
-                          f"(the gpu preset's table for the large exports)")
-    return spec
 
 
 def _positive(obj, *names: str) -> None:

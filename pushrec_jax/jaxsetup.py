@@ -22,7 +22,10 @@ programs wedging in that pool), unless the user set that flag.
 from __future__ import annotations
 
 import os
+import time
 from pathlib import Path
+
+import numpy as np
 
 # No JAX import at module level: `pushrec_jax/__init__` imports this module, and the robot
 # runtime must run without JAX.
@@ -52,9 +55,9 @@ def unbatch_lapack_on_cpu() -> bool:
     if _LINALG_INSTALLED:
         return True
     try:
-        import jax
-        from jax._src.interpreters import mlir
-        from jax._src.lax import linalg
+        import jax  # boundary: the package import is JAX-free
+        from jax._src.interpreters import mlir  # boundary: the package import is JAX-free
+        from jax._src.lax import linalg  # boundary: the package import is JAX-free
 
         chol_lapack = linalg._cholesky_cpu_lowering
         trsm_lapack = linalg._triangular_solve_cpu_lower
@@ -88,7 +91,7 @@ def unbatch_lapack_on_cpu() -> bool:
 def enable_compilation_cache(path: str | os.PathLike | None = None) -> Path:
     """JAX's persistent compilation cache at `path` (see the module docstring). With
     $PUSHREC_COMPILE_LOG set, this process also logs its compiles there (`log_compiles`)."""
-    import jax
+    import jax  # boundary: the package import is JAX-free
 
     where = Path(path or os.environ.get("JAX_COMPILATION_CACHE_DIR") or DEFAULT_DIR)
     jax.config.update("jax_compilation_cache_dir", str(where))
@@ -126,11 +129,10 @@ def log_compiles(path: str | os.PathLike, min_s: float = 0.5):
     lowering, XLA's compile, or the seconds a persistent-cache hit saved), seconds, and the
     function. Every process that enables the cache logs, so a whole `make test` (workers,
     notebook kernels, subprocesses) writes one file: where the suite's time goes, per test
-    and per program (docs/PERFORMANCE.md; `experiments/compile_report.py` sums it up).
+    and per program (docs/PERFORMANCE.md; `experiments/perf/compile_report.py` sums it up).
     Returns a function that stops the logging."""
-    import time
 
-    import jax
+    import jax  # boundary: the package import is JAX-free
 
     path = str(path)
     if path in _COMPILE_LOGS:
@@ -173,9 +175,8 @@ def brax_pmap_compat() -> bool:
     evaluator's unroll four times in one run (measured on the CPU; on a fresh GPU each is a
     full MJX compile). On the pmap's own mesh the epoch compiles once.
     """
-    import jax
-    import jax.numpy as jnp
-    import numpy as np
+    import jax  # boundary: the package import is JAX-free
+    import jax.numpy as jnp  # boundary: the package import is JAX-free
 
     try:
         jax.device_put_replicated  # noqa: B018
@@ -214,14 +215,14 @@ def brax_evaluator_compat() -> bool:
     if _EVALUATOR_PATCHED:
         return True
     try:
-        from brax.training import acting
+        from brax.training import acting  # boundary: Brax is loaded only when PPO runs
 
         original = acting.Evaluator.run_evaluation
     except (ImportError, AttributeError):
         return False
 
-    import jax
-    import jax.numpy as jnp
+    import jax  # boundary: the package import is JAX-free
+    import jax.numpy as jnp  # boundary: the package import is JAX-free
 
     def run_evaluation(self, policy_params, *args, **kwargs):
         policy_params = jax.tree.map(lambda x: jnp.asarray(x, x.dtype), policy_params)

@@ -1,7 +1,5 @@
 """Shared fixtures: one robot, one compiled MJX rollout per session, JAX's persistent cache."""
 
-import pushrec_jax  # noqa: F401  (first: it guards XLA's CPU thread pool before JAX starts)
-
 import contextlib
 import importlib.util
 from pathlib import Path
@@ -9,8 +7,9 @@ from pathlib import Path
 import jax
 import pytest
 
-from pushrec_jax import robot as robot_lib
+import pushrec_jax  # noqa: F401  (first: it guards XLA's CPU thread pool before JAX starts)
 from pushrec_jax.jaxsetup import enable_compilation_cache
+from pushrec_jax.sim import robot as robot_lib
 
 enable_compilation_cache()
 
@@ -26,9 +25,10 @@ def spec(robot):
 
 
 def load_script(name: str):
-    """experiments/NAME.py as a module (its `main(argv)`, `parse` and helpers), not run."""
+    """experiments/NAME.py (NAME may name a sub-folder: "analysis/step_reach") as a module
+    (its `main(argv)`, `parse` and helpers), not run."""
     path = Path(__file__).resolve().parent.parent / "experiments" / f"{name}.py"
-    spec = importlib.util.spec_from_file_location(name, path)
+    spec = importlib.util.spec_from_file_location(Path(name).name, path)
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod
@@ -77,7 +77,7 @@ def mjx_chunk(robot):
     """
     import jax.numpy as jnp
 
-    from pushrec_jax import physics
+    from pushrec_jax.sim import physics
 
     spec, model = robot.spec, robot.mjx_model
     q_target = jnp.asarray(spec.q_stand, jnp.float32)
@@ -111,7 +111,7 @@ def walk_cfg():
 
 @pytest.fixture(scope="session")
 def walk_params(walk_cfg, spec):
-    from pushrec_jax import walk
+    from pushrec_jax.control import walk
 
     return walk.walk_params(walk_cfg.walk, spec)
 
@@ -123,7 +123,7 @@ def walk_batch(robot, walk_cfg):
     (params, commands (B, T), inputs (B, T)) -> Trace (B, T, ...). Compiled once per
     batch size; every walk test in the session shares it.
     """
-    from pushrec_jax import rollout
+    from pushrec_jax.control import rollout
 
     return rollout.make_mjx_walks(robot, walk_cfg)
 

@@ -1,4 +1,4 @@
-"""capturability.py and experiments/capture_bound.py: the LIPM bound on the standing region
+"""capturability.py and experiments/analysis/capture_bound.py: the LIPM bound on the standing region
 against closed forms and a brute-force ZMP search (NumPy only, no MJX)."""
 
 import json
@@ -8,9 +8,10 @@ import numpy as np
 import pytest
 from conftest import load_script
 
-from pushrec_jax import capturability as cb
-from pushrec_jax import config, walk
-from pushrec_jax import robot as robot_lib
+from pushrec_jax import config
+from pushrec_jax.analysis import capturability as cb
+from pushrec_jax.control import walk
+from pushrec_jax.sim import robot as robot_lib
 
 DIRS = [22.5 * i for i in range(16)]
 
@@ -283,7 +284,7 @@ def test_measure_shed_in_mujoco_c(robot):
 
 @pytest.fixture(scope="module")
 def script():
-    return load_script("capture_bound")
+    return load_script("analysis/capture_bound")
 
 
 def test_script_reports_bounds_measured_and_target(script, tmp_path, capsys):

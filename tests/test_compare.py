@@ -33,7 +33,8 @@ def test_bad_input_exits_2_naming_the_problem(tmp_path):
 
 def test_policies_batch_only_with_their_own_shapes():
     compare = load_script("compare")
-    from pushrec_jax import config, mlp, policy
+    from pushrec_jax import config
+    from pushrec_jax.control import mlp, policy
 
     def net(width):
         w = (np.zeros((13, width)), np.zeros((width, 6)))

@@ -8,9 +8,9 @@ from brax.envs.wrappers import training
 from conftest import programs_of, traces_of
 
 from pushrec_jax import config as config_lib
-from pushrec_jax import env as env_lib
-from pushrec_jax import policy, trial, walk
-
+from pushrec_jax.control import policy, walk
+from pushrec_jax.task import env as env_lib
+from pushrec_jax.task import trial
 
 # One worker takes the module (pytest-xdist --dist loadgroup): its module-scoped
 # compile runs once, not once per worker.

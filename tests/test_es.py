@@ -1,16 +1,16 @@
 """Evolution strategies (es.py): toy problems, bounds, NaN safety, traced hyperparameters,
 Kohl-Stone's group rule by hand, bad input."""
 
-import pushrec_jax  # noqa: F401  (first: it sets an XLA flag before JAX starts)
-
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 from jax.flatten_util import ravel_pytree
 
-from pushrec_jax import es, policy
+import pushrec_jax  # noqa: F401  (first: it sets an XLA flag before JAX starts)
 from pushrec_jax.config import TABLE_PRESETS
+from pushrec_jax.control import policy
+from pushrec_jax.learn import es
 
 P0 = policy.zeros(TABLE_PRESETS["small"])
 X0, UNRAVEL = ravel_pytree(P0)

@@ -9,7 +9,8 @@ from pathlib import Path
 from conftest import load_script
 
 from pushrec_jax import config as config_lib
-from pushrec_jax import export, policy
+from pushrec_jax.control import policy
+from pushrec_jax.deploy import export
 
 SCRIPT = Path(__file__).resolve().parent.parent / "experiments" / "evaluate_mujoco.py"
 
@@ -42,8 +43,8 @@ def test_mlp_export_in_both_engines(robot, tmp_path):
     import jax
     import jax.numpy as jnp
 
-    from pushrec_jax import mlp
-    from pushrec_jax.env import ACTION_SIZE, OBS_SIZE
+    from pushrec_jax.control import mlp
+    from pushrec_jax.task.env import ACTION_SIZE, OBS_SIZE
 
     cfg = config_lib.apply_overrides(config_lib.Config(), ["recovery.mlp_deadband=0.25"])
     key = jax.random.PRNGKey(0)
@@ -117,7 +118,7 @@ def test_runtime_gets_its_readings_latency_ticks_late(robot):
     two readings are the start state's, from before the trial."""
     import numpy as np
 
-    from pushrec_jax import evaluate
+    from pushrec_jax.eval import evaluate
 
     lag = 2
     cfg = config_lib.apply_overrides(config_lib.Config(), [

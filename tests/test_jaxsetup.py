@@ -1,5 +1,5 @@
 """The compile log ($PUSHREC_COMPILE_LOG): one line per compile step, summed up per test by
-experiments/compile_report.py. No MJX."""
+experiments/perf/compile_report.py. No MJX."""
 
 import subprocess
 import sys
@@ -36,7 +36,7 @@ def test_compile_log_names_the_test_and_the_program(tmp_path):
     assert all("test_compile_log_names_the_test_and_the_program" in p[2] for p in ours)
     assert not any("lambda" in p[5] for p in lines)
 
-    r = subprocess.run([sys.executable, str(ROOT / "experiments" / "compile_report.py"),
+    r = subprocess.run([sys.executable, str(ROOT / "experiments" / "perf" / "compile_report.py"),
                         str(log)], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr
     assert "test_compile_log_names_the_test_and_the_program" in r.stdout
@@ -47,7 +47,7 @@ def test_compile_report_refuses_what_is_not_a_log(tmp_path):
     bad = tmp_path / "x.log"
     bad.write_text("not\ta log line\n")
     for path in (bad, tmp_path / "missing.log"):
-        r = subprocess.run([sys.executable, str(ROOT / "experiments" / "compile_report.py"),
+        r = subprocess.run([sys.executable, str(ROOT / "experiments" / "perf" / "compile_report.py"),
                             str(path)], capture_output=True, text=True, timeout=60)
         assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
         assert r.stderr.startswith("compile_report:")

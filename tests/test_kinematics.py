@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from pushrec_jax import kinematics as kin
+from pushrec_jax.sim import kinematics as kin
 
 
 def _random_leg_angles(rng, n):

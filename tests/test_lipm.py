@@ -1,11 +1,11 @@
-"""Tests of pushrec_jax.lipm: the ZMP equation, endpoint constraints, continuity, capture point."""
+"""Tests of pushrec_jax.control.lipm: the ZMP equation, endpoint constraints, continuity, capture point."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from pushrec_jax import lipm
+from pushrec_jax.control import lipm
 
 # Realistic DARwIn-HP-sized numbers: tau = sqrt(z0 / g) ~ 0.18 s.
 Z0_M = 0.318

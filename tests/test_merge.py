@@ -10,9 +10,10 @@ import pytest
 from conftest import load_script
 
 from pushrec_jax import config as config_lib
-from pushrec_jax import export, policy, walk
 from pushrec_jax.config import TABLE_PRESETS
-from pushrec_jax.sensors import Observation
+from pushrec_jax.control import policy, walk
+from pushrec_jax.deploy import export
+from pushrec_jax.sim.sensors import Observation
 
 LARGE = TABLE_PRESETS["large"]
 merge_tables = load_script("merge_tables")

@@ -1,4 +1,4 @@
-"""Tables tuned to one push each (`oracle.specialise`, experiments/push_oracle.py): the search
+"""Tables tuned to one push each (`oracle.specialise`, experiments/analysis/push_oracle.py): the search
 finds what a toy score hides and nothing its bounds exclude; NaN never becomes a result; the
 script refuses bad input before any compile, and end to end keeps its exports and report."""
 
@@ -14,7 +14,8 @@ import numpy as np
 import pytest
 from conftest import load_script
 
-from pushrec_jax import export, oracle
+from pushrec_jax.analysis import oracle
+from pushrec_jax.deploy import export
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -107,7 +108,7 @@ def test_alive_fitness_prefers_a_later_fall():
 
 
 def _run(*args):
-    return subprocess.run([sys.executable, str(ROOT / "experiments" / "push_oracle.py"), *args],
+    return subprocess.run([sys.executable, str(ROOT / "experiments" / "analysis" / "push_oracle.py"), *args],
                           capture_output=True, text=True, timeout=300)
 
 
@@ -130,7 +131,7 @@ def test_bad_input_exits_2_with_one_line(args, words, tmp_path, capsys):
     """In process, through the script's own `parse` (what its `main` runs first)."""
     out = tmp_path / "run"
     with pytest.raises(SystemExit) as stop:
-        load_script("push_oracle").parse([*args, "--out", str(out)])
+        load_script("analysis/push_oracle").parse([*args, "--out", str(out)])
     err = capsys.readouterr().err
     assert stop.value.code == 2, err
     lines = [ln for ln in err.strip().splitlines() if ln.startswith("push_oracle:")]
@@ -152,7 +153,7 @@ def test_script_end_to_end_in_mjx_and_mujoco_c(tmp_path, capsys):
     3 N*s sideways no table of two iterations stands, and it gets no replay."""
     from conftest import programs_of
 
-    mod = load_script("push_oracle")
+    mod = load_script("analysis/push_oracle")
     out = tmp_path / "run"
     with programs_of("iteration") as programs:
         assert mod.main(["--params", "default", "--pushes", "0@0.6,90@3", "--iterations", "2",
@@ -174,7 +175,7 @@ def test_script_end_to_end_in_mjx_and_mujoco_c(tmp_path, capsys):
     # The cells read standing before the push are held: the best tables keep the start's
     # (the hand-tuned) entries there, the posture every push meets, and move others.
     from pushrec_jax import config as config_lib
-    from pushrec_jax import policy
+    from pushrec_jax.control import policy
     spec = config_lib.apply_overrides(config_lib.Config(), ["table.use_ws=true"]).table
     assert rep["rest_held"] is True and rep["rest_cells"]
     read = np.zeros((int(np.prod(spec.cells)), 2), bool)

@@ -4,9 +4,9 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
-
 from conftest import CHUNK
-from pushrec_jax import physics
+
+from pushrec_jax.sim import physics
 
 STAND_S = 5.0
 # The tests on `mjx_chunk` run on one pytest-xdist worker: its program compiles once.
@@ -98,7 +98,7 @@ def test_cpu_linalg_avoids_the_lapack_thread_pool(robot):
     import jax
     import jax.numpy as jnp
 
-    from pushrec_jax import robot as robot_lib
+    from pushrec_jax.sim import robot as robot_lib
 
     robot_lib.mjx()
     m = jax.random.normal(jax.random.PRNGKey(0), (3, 4, 6))

@@ -5,9 +5,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from pushrec_jax import policy
 from pushrec_jax.config import TABLE_PRESETS, RecoveryConfig, TableSpec
-from pushrec_jax.sensors import Observation
+from pushrec_jax.control import policy
+from pushrec_jax.sim.sensors import Observation
 
 REC = RecoveryConfig()
 

@@ -13,8 +13,10 @@ import pytest
 from conftest import programs_of
 
 from pushrec_jax import config as config_lib
-from pushrec_jax import export, mlp, policy, runtime, trial
-from pushrec_jax.env import OBS_SIZE, PushRecoveryEnv
+from pushrec_jax.control import mlp, policy
+from pushrec_jax.deploy import export, runtime
+from pushrec_jax.task import trial
+from pushrec_jax.task.env import OBS_SIZE, PushRecoveryEnv
 
 ROOT = Path(__file__).resolve().parent.parent
 # One worker takes the whole module (pytest-xdist --dist loadgroup), so its module-scoped
@@ -41,7 +43,7 @@ OFFSET = 10_000  # as a restored run's: every step the callbacks see counts on f
 
 @pytest.fixture(scope="module")
 def trained(ppo_env):
-    from pushrec_jax import ppo
+    from pushrec_jax.learn import ppo
 
     evals, saved = [], []
     with programs_of("generate_eval_unroll") as eval_programs:
@@ -91,7 +93,7 @@ def test_export_round_trip_and_runtime_mlp_matches_jax(trained, ppo_env, tmp_pat
     # trigger deadband, then the recovery limits (`env.scale_action`).
     # The learned net and a louder copy (last layer x 20), so that actions fall on both
     # sides of the deadband.
-    from pushrec_jax.env import scale_action
+    from pushrec_jax.task.env import scale_action
     loud = back._replace(weights=tuple(back.weights[:-1]) + (back.weights[-1] * 20.0,),
                          biases=tuple(back.biases[:-1]) + (back.biases[-1] * 20.0,))
     rng = np.random.default_rng(1)
@@ -114,7 +116,7 @@ def test_export_round_trip_and_runtime_mlp_matches_jax(trained, ppo_env, tmp_pat
     assert zeroed > 0 and passed > 0, (zeroed, passed)
     # Scoring an export uses the deadband it was trained with (compare.py, push_demo.py),
     # on the same start states.
-    from pushrec_jax import evaluate
+    from pushrec_jax.eval import evaluate
     assert evaluate.mlp_deadband(str(path)) == 0.25
     assert evaluate.mlp_deadband("default") is None
     other = ppo_env.with_mlp_deadband(0.1)
@@ -133,7 +135,7 @@ def test_zero_output_mlp_is_the_bare_walk(robot):
     scores its region with on the time-limit test's config (TINY's hidden layers), so that
     run, in a process of its own, loads them from JAX's persistent cache instead of
     compiling them."""
-    from pushrec_jax import train
+    from pushrec_jax.learn import train
 
     cfg = config_lib.apply_overrides(config_lib.Config(), REGION_SETS).validate()
     env = PushRecoveryEnv(cfg, robot)
@@ -194,7 +196,7 @@ def test_cli_bad_input_exits_2_with_one_line(args, words, tmp_path):
 def test_restore_starts_from_the_saved_params(trained, ppo_env, tmp_path):
     """Saved Brax params load back (atomically written, with their step); a run restored from
     them starts from exactly those params (Brax's num_timesteps=0: no training compiled)."""
-    from pushrec_jax import ppo
+    from pushrec_jax.learn import ppo
 
     learned, _, params, evals, saved = trained
     step = saved[-1][0]
@@ -265,7 +267,7 @@ def test_cli_restore_bad_input_exits_2_with_one_line(make, words, tmp_path):
 def test_trigger_deadband_leaves_hip_and_step_off_near_zero():
     """θ_target and x_capture are 0 below the deadband and reach the full range at 1;
     p_aux passes untouched; a deadband outside [0, 1) is refused at config time."""
-    from pushrec_jax.env import trigger_deadband
+    from pushrec_jax.task.env import trigger_deadband
 
     a = jnp.array([[0.1, -0.9], [0.2, -0.25], [0.6, -1.0]], jnp.float32)
     out = np.asarray(trigger_deadband(a, 0.25))
@@ -285,7 +287,7 @@ def test_exploration_noise_starts_at_init_std():
 
     from brax.training.agents.ppo import networks as ppo_networks
 
-    from pushrec_jax import ppo
+    from pushrec_jax.learn import ppo
 
     make = functools.partial(ppo_networks.make_ppo_networks, policy_hidden_layer_sizes=(8,),
                              value_hidden_layer_sizes=(8,))
@@ -313,7 +315,8 @@ import pushrec_jax
 from pushrec_jax.jaxsetup import enable_compilation_cache
 enable_compilation_cache()
 import json
-from pushrec_jax import config as config_lib, ppo
+from pushrec_jax import config as config_lib
+from pushrec_jax.learn import ppo
 cfg = config_lib.apply_overrides(config_lib.Config(), json.loads(sys.argv[1])).validate()
 s = ppo.run(cfg, json.loads(sys.argv[2]), sys.argv[3], progress=False, figure=False,
             time_limit_s=1e-3)
@@ -326,7 +329,7 @@ def test_time_limit_stops_at_an_evaluation_with_its_params(ppo_env, tmp_path):
     the folder from that evaluation's params (export = saved Brax params), and says so."""
     import pickle
 
-    from pushrec_jax import ppo
+    from pushrec_jax.learn import ppo
 
     sets = REGION_SETS      # its region programs: test_zero_output_mlp_is_the_bare_walk's
     cfg = config_lib.apply_overrides(config_lib.Config(), sets).validate()

@@ -7,9 +7,11 @@ import numpy as np
 import pytest
 
 from pushrec_jax import config as config_lib
-from pushrec_jax import env as env_lib
-from pushrec_jax import physics, policy, trial
 from pushrec_jax.config import ConfigError, RandomizeConfig
+from pushrec_jax.control import policy
+from pushrec_jax.sim import physics
+from pushrec_jax.task import env as env_lib
+from pushrec_jax.task import trial
 
 
 def test_draws_stay_in_range(robot):

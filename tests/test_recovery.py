@@ -5,9 +5,9 @@ import dataclasses
 import jax.numpy as jnp
 import numpy as np
 
-from pushrec_jax import recovery, walk
 from pushrec_jax.config import RecoveryConfig
-from pushrec_jax.policy import Action
+from pushrec_jax.control import recovery, walk
+from pushrec_jax.control.policy import Action
 
 CFG = RecoveryConfig()
 DT = 0.02

@@ -1,15 +1,15 @@
-"""experiments/region_bound.py: its draws and its bound (no physics), and its bad input."""
+"""experiments/analysis/region_bound.py: its draws and its bound (no physics), and its bad input."""
 
 import numpy as np
 import pytest
 from conftest import load_script
 
-from pushrec_jax import trial
+from pushrec_jax.task import trial
 
 
 @pytest.fixture(scope="module")
 def rb():
-    return load_script("region_bound")
+    return load_script("analysis/region_bound")
 
 
 def test_draws_keep_the_start_and_the_bounds_and_cycle_sigma(rb):

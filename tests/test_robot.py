@@ -7,8 +7,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from pushrec_jax import robot as robot_lib
-from pushrec_jax.robot import DARWIN_HP, RobotError
+from pushrec_jax.sim import robot as robot_lib
+from pushrec_jax.sim.robot import DARWIN_HP, RobotError
 
 ACTUATOR_ORDER = [
     "l_hip_yaw", "l_hip_roll", "l_hip_pitch", "l_knee", "l_ankle_pitch", "l_ankle_roll",

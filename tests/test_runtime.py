@@ -11,8 +11,12 @@ import numpy as np
 import pytest
 
 from pushrec_jax import config as config_lib
-from pushrec_jax import env as env_lib
-from pushrec_jax import export, policy, recovery, runtime, sensors, train, trial
+from pushrec_jax.control import policy, recovery
+from pushrec_jax.deploy import export, runtime
+from pushrec_jax.learn import train
+from pushrec_jax.sim import sensors
+from pushrec_jax.task import env as env_lib
+from pushrec_jax.task import trial
 
 LARGE = train.preset_config("gpu").table
 
@@ -35,7 +39,7 @@ def test_runtime_never_imports_jax(robot, tmp_path):
     path = export.save(tmp_path / "p.npz", cfg, robot, policy.default_table(cfg.table))
     code = (
         "import sys, numpy as np\n"
-        "from pushrec_jax.runtime import Controller, WalkPhase\n"
+        "from pushrec_jax.deploy.runtime import Controller, WalkPhase\n"
         f"c = Controller.load({str(path)!r})\n"
         "o = c.step(np.zeros(3), np.array([0, 0, 9.81]), np.zeros(20), WalkPhase(0, 0, False))\n"
         "assert o.p_aux.shape == (2,)\n"

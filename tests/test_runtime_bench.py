@@ -1,4 +1,4 @@
-"""experiments/runtime_bench.py: the robot runtime's cost per tick, in a process without JAX,
+"""experiments/perf/runtime_bench.py: the robot runtime's cost per tick, in a process without JAX,
 for a table and an MLP export; bad input is refused with one line and exit code 2.
 
 (The figures themselves are in docs/PERFORMANCE.md; no timing is asserted here.)"""
@@ -12,11 +12,12 @@ import numpy as np
 import pytest
 
 from pushrec_jax import config as config_lib
-from pushrec_jax import export, mlp
-from pushrec_jax.env import OBS_SIZE
+from pushrec_jax.control import mlp
+from pushrec_jax.deploy import export
+from pushrec_jax.task.env import OBS_SIZE
 
 ROOT = Path(__file__).resolve().parent.parent
-SCRIPT = ROOT / "experiments" / "runtime_bench.py"
+SCRIPT = ROOT / "experiments" / "perf" / "runtime_bench.py"
 
 
 def bench(*args, timeout=120):

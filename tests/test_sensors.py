@@ -8,9 +8,11 @@ import numpy as np
 import pytest
 
 from pushrec_jax import config as config_lib
-from pushrec_jax import env as env_lib
-from pushrec_jax import physics, policy, sensors, trial
 from pushrec_jax.config import ConfigError, SensorConfig
+from pushrec_jax.control import policy
+from pushrec_jax.sim import physics, sensors
+from pushrec_jax.task import env as env_lib
+from pushrec_jax.task import trial
 
 
 def _stream(n, seed=0):

@@ -12,7 +12,7 @@ SCRIPT = textwrap.dedent("""
     from pushrec_jax.jaxsetup import enable_compilation_cache
     enable_compilation_cache()
     import jax, numpy as np
-    from pushrec_jax import train
+    from pushrec_jax.learn import train
     assert jax.device_count() == 4, jax.devices()
     # 6 candidates + the mean x 2 pushes = 14 trials: not a multiple of 4 (padding runs).
     # train.shards=8 on both: the same chunks of trials, looped over on every device

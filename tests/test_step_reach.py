@@ -1,17 +1,17 @@
-"""experiments/step_reach.py: its crossover landing rule (no physics) and its bad input."""
+"""experiments/analysis/step_reach.py: its crossover landing rule (no physics) and its bad input."""
 
 import jax.numpy as jnp
 import numpy as np
 import pytest
 from conftest import load_script
 
-from pushrec_jax import walk
 from pushrec_jax.config import WalkConfig
+from pushrec_jax.control import walk
 
 
 @pytest.fixture(scope="module")
 def probe():
-    return load_script("step_reach")
+    return load_script("analysis/step_reach")
 
 
 def _land(rule, p, target_y, support=walk.LEFT):
@@ -59,7 +59,7 @@ def test_rules_are_swapped_only_inside_their_block(probe):
 
 
 def _action(x_capture):
-    from pushrec_jax.policy import Action
+    from pushrec_jax.control.policy import Action
 
     return Action(jnp.array([0.01, 0.0]), jnp.zeros(2), jnp.asarray(x_capture, jnp.float32))
 
@@ -81,7 +81,7 @@ def test_first_step_replaces_only_the_step_fired_from_stop(probe):
 
 
 def test_first_step_is_swapped_only_inside_its_block(probe):
-    from pushrec_jax import policy
+    from pushrec_jax.control import policy
 
     own = policy.act
     with probe._FirstStep(0.1):

@@ -9,7 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pushrec_jax import export, policy, runtime
+from pushrec_jax.control import policy
+from pushrec_jax.deploy import export, runtime
 
 TABLES = Path(__file__).resolve().parent.parent / "assets" / "tables"
 MANIFEST = json.loads((TABLES / "tables.json").read_text())

@@ -1,4 +1,4 @@
-"""experiments/trace_time.py refuses bad input with one line and exit code 2 (no JAX)."""
+"""experiments/perf/trace_time.py refuses bad input with one line and exit code 2 (no JAX)."""
 
 import pytest
 from conftest import load_script
@@ -10,7 +10,7 @@ from conftest import load_script
     (["--trial-s", "0.1"], "--trial-s must be > 0.2"),
 ])
 def test_bad_input_exits_2_with_one_line(args, words, capsys):
-    mod = load_script("trace_time")
+    mod = load_script("perf/trace_time")
     with pytest.raises(SystemExit) as e:
         mod.parse(args)
     assert e.value.code == 2
@@ -19,5 +19,5 @@ def test_bad_input_exits_2_with_one_line(args, words, capsys):
 
 
 def test_good_input_parses():
-    args = load_script("trace_time").parse(["--plain-carry", "--compile"])
+    args = load_script("perf/trace_time").parse(["--plain-carry", "--compile"])
     assert args.plain_carry and args.compile and args.tables == 2 and args.pushes == 8

@@ -12,9 +12,12 @@ import pytest
 from conftest import load_script
 from jax.flatten_util import ravel_pytree
 
-from pushrec_jax import checkpoint, es, export, policy, train, trial
 from pushrec_jax import config as config_lib
 from pushrec_jax.config import ConfigError
+from pushrec_jax.control import policy
+from pushrec_jax.deploy import export
+from pushrec_jax.learn import checkpoint, es, train
+from pushrec_jax.task import trial
 
 # One worker takes the whole module (pytest-xdist --dist loadgroup), so its module-scoped
 # run is computed once, not once per worker.

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 from jax.flatten_util import ravel_pytree
 
-from pushrec_jax import policy, train
+from pushrec_jax.control import policy
+from pushrec_jax.learn import train
 
 # One worker takes the module (pytest-xdist --dist loadgroup): its episode compiles once.
 pytestmark = pytest.mark.xdist_group('test_visited')

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from pushrec_jax import config as config_lib
-from pushrec_jax import walk
 from pushrec_jax.config import ConfigError, WalkConfig
+from pushrec_jax.control import walk
 
 DT = 0.02
 

@@ -4,9 +4,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-
 from conftest import WALK_TICKS
-from pushrec_jax import rollout, walk
+
+from pushrec_jax.control import rollout, walk
 
 DT = 0.02
 SCENARIOS = {  # name: (vx, vy, vyaw)
@@ -100,7 +100,7 @@ def test_changing_commands_and_p_aux_does_not_recompile(walk_batch, walk_params,
 
 def test_imu_estimate_tracks_true_tilt_while_walking(mjx_runs):
     """θ_IMU (complementary filter, gyro + accelerometer) against MuJoCo's true orientation."""
-    from pushrec_jax import kinematics as kin
+    from pushrec_jax.sim import kinematics as kin
 
     for name in SCENARIOS:
         trace, _ = mjx_runs[name]
@@ -111,7 +111,7 @@ def test_imu_estimate_tracks_true_tilt_while_walking(mjx_runs):
 
 def test_foot_tilt_estimate_tracks_true_support_foot_tilt(mjx_runs):
     """θ_foot (encoders + FK + θ_IMU) against the support foot's true roll and pitch."""
-    from pushrec_jax import kinematics as kin
+    from pushrec_jax.sim import kinematics as kin
 
     for name in SCENARIOS:
         trace, _ = mjx_runs[name]

@@ -1,0 +1,329 @@
+"""The high-level push-recovery controller for the robot: NumPy only, no JAX.
+
+The robot's own walk controller keeps running its gait; each control tick (50 or 60 Hz) it
+hands this controller the sensor readings and where the walk is, and applies what comes
+back:
+
+    from pushrec_jax.deploy.runtime import Controller, WalkPhase
+    ctl = Controller.load("params.npz")
+    out = ctl.step(gyro, accel, joint_angles, WalkPhase(ws, support, on_capture_step), dt)
+    # out.p_aux -> the walk's auxiliary ZMP; out.hip_offset -> hip pitch / roll joints;
+    # out.step_override, out.step_target, out.swing_leg -> the next footstep;
+    # out.step_update -> re-aim the capture step under way at out.step_target;
+    # out.swing_kp_scale, out.swing_level -> the capture step's swing leg.
+
+It computes, in float64, exactly what the JAX controller computes in a trial
+(`sensors.update` with no simulated noise or latency, `policy.act`, `recovery.step`):
+θ_IMU from the complementary filter, θ_gyro, θ_foot from the support leg's encoders through
+FK, the table lookup over Ŝ, f(θ; deadband, gain, punch, saturation), PS_hip and PS_step.
+Joint angles are in the exported robot's role order (left leg, right leg: hip yaw, hip roll,
+hip pitch, knee, ankle pitch, ankle roll; then arms and head); only the 12 leg joints are read.
+
+Call order matches the trial: `step` for tick k takes the readings taken after the walk's
+tick k and the walk's WS / support of that tick; its output drives tick k + 1.
+
+Readings that are not numbers (a NaN or an inf in the gyro, the accelerometer or a leg
+encoder: a dropped or garbled packet) never reach the filter or the walk. Such a tick is
+dropped: θ_IMU and the other estimates hold their last values, the high level is not asked
+(A = 0, so no strategy fires), the strategies under way go on by their clocks, and the
+output says `readings_ok=False`; `Controller.bad_ticks` counts them. What to do when they
+keep coming (stop the walk, sit down) is the robot's call. Arguments of the wrong shape or
+a WS / support / dt out of range are the caller's bug: `step` raises `ValueError` naming it.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from typing import NamedTuple
+
+import numpy as np
+
+from pushrec_jax.deploy import export as export_lib
+
+STOP, DS1, SS, DS2 = 0, 1, 2, 3
+LEFT, RIGHT = 0, 1
+IDLE, GOING, RETURNING = 0, 1, 2
+HIP_SIGN = np.array([-1.0, 1.0])       # θ_target (torso bend) -> hip (pitch, roll) joints
+
+
+class WalkPhase(NamedTuple):
+    """What the robot's walk controller reports each tick."""
+
+    ws: int                 # walk state WS: STOP 0, DS1 1, SS 2, DS2 3
+    support: int            # support foot: 0 left, 1 right
+    on_capture_step: bool   # the walk is executing an overridden (capture) step
+
+
+class Output(NamedTuple):
+    """A (eq. 9), the strategy phases and the walk inputs they make (body frame, SI)."""
+
+    p_aux: np.ndarray          # (2,) m, added to the reference ZMP
+    theta_target: np.ndarray   # (2,) rad, the table's hip target this tick (torso bend)
+    x_capture: np.ndarray      # (2,) m, the table's capture offset this tick
+    ps_hip: np.ndarray         # (2,) int, PS_hip per channel (sagittal, lateral)
+    ps_step: bool              # PS_step
+    swing_leg: int             # the leg that makes the capture step (-1: none yet)
+    step_override: bool        # the next footstep goes to step_target
+    step_target: np.ndarray    # (2,) m, latched x_capture from the body point
+    step_update: bool          # the capture step under way is re-aimed at step_target
+    hip_offset: np.ndarray     # (2,) rad, hip pitch and roll joint offsets
+    swing_kp_scale: float      # swing-leg servo gain scale during the capture step
+    swing_level: np.ndarray    # (2,) share of θ_IMU the swing foot levels out
+    theta_imu: np.ndarray      # (2,) roll, pitch: what the table saw
+    theta_gyro: np.ndarray     # (2,)
+    theta_foot: np.ndarray     # (2,)
+    readings_ok: bool = True   # False: a non-finite reading, this tick was dropped
+
+
+def _rot_x(a):
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+
+
+def _rot_y(a):
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
+def _rot_z(a):
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def accel_tilt(accel) -> np.ndarray:
+    """Roll and pitch of gravity in a specific-force reading (sensors.accel_tilt)."""
+    a = np.asarray(accel, np.float64)
+    return np.array([math.atan2(a[1], a[2]), math.atan2(-a[0], math.hypot(a[1], a[2]))])
+
+
+def foot_tilt(q_leg, theta_imu) -> np.ndarray:
+    """World roll and pitch of a foot: θ_IMU composed with the leg's rotations (FK)."""
+    q = np.asarray(q_leg, np.float64)
+    r_foot = (_rot_z(q[0]) @ _rot_x(q[1]) @ _rot_y(q[2] + q[3]) @ _rot_y(q[4]) @ _rot_x(q[5]))
+    r = _rot_y(theta_imu[1]) @ _rot_x(theta_imu[0]) @ r_foot
+    return np.array([math.atan2(r[2, 1], r[2, 2]), math.atan2(-r[2, 0], math.hypot(r[2, 1],
+                                                                                   r[2, 2]))])
+
+
+def f(x, deadband, gain, punch, saturation) -> np.ndarray:
+    """policy.f: Σ_k sign(x_k) clip(punch_k + gain_k (|x_k| - deadband_k), ±saturation_k)
+    where |x_k| > deadband_k; x (3,), parameters (..., 3)."""
+    past = np.abs(x) - deadband
+    out = np.sign(x) * np.clip(punch + gain * past, -saturation, saturation)
+    return np.sum(np.where(past > 0, out, 0.0), axis=-1)
+
+
+class MLP:
+    """mlp.normalised_action in NumPy: S (13,) -> [-1, 1]^6 (float64 arithmetic)."""
+
+    def __init__(self, m: dict):
+        self.mean = np.asarray(m["obs_mean"], np.float64)
+        self.std = np.asarray(m["obs_std"], np.float64)
+        self.weights = [np.asarray(w, np.float64) for w in m["weights"]]
+        self.biases = [np.asarray(b, np.float64) for b in m["biases"]]
+
+    def __call__(self, obs) -> np.ndarray:
+        x = (np.asarray(obs, np.float64) - self.mean) / self.std
+        last = len(self.weights) - 1
+        for i, (w, b) in enumerate(zip(self.weights, self.biases)):
+            x = x @ w + b
+            if i < last:
+                x = x / (1.0 + np.exp(-x))        # SiLU
+        return np.tanh(x[:6])
+
+
+class Controller:
+    """The exported policy (table or MLP) and the recovery strategies' state machine."""
+
+    def __init__(self, ex: export_lib.Export):
+        self.ex = ex
+        self.kind = ex.policy_kind
+        self.mlp = None if ex.mlp is None else MLP(ex.mlp)
+        self.table = {k: np.asarray(v, np.float64) for k, v in ex.table.items()}
+        self.edges = ex.edges
+        self.use = ex.use
+        self.limits = np.asarray(ex.recovery_limits, np.float64)
+        rec = ex.recovery
+        self.hip_reach = float(rec["hip_reach"])
+        self.hip_timeout_s = float(rec["hip_timeout_s"])
+        self.hip_return_s = float(rec["hip_return_s"])
+        self.hip_arms = bool(rec["hip_arms"])
+        self.swing_kp_scale = float(rec["swing_kp_scale"])
+        self.level_swing = bool(rec["level_swing"])
+        # Absent before session 8: those exports get the default, as `config.from_dict` gives.
+        self.step_add_axis = bool(rec.get("step_add_axis", True))
+        self.mlp_deadband = float(rec.get("mlp_deadband", 0.0))   # absent before session 6
+        if not 0.0 <= self.mlp_deadband < 1.0:
+            raise export_lib.ExportError(f"field 'recovery_json': mlp_deadband must be in "
+                                         f"[0, 1), got {self.mlp_deadband}")
+        self.filter_tau_s = float(ex.sensors["filter_tau_s"])
+        self.control_hz = float(ex.control_hz)
+        self.tau_s = float(ex.walk_tau_s)   # the LIPM time constant (recovery.falling_y)
+        self.reset()
+
+    @classmethod
+    def load(cls, path: str | os.PathLike, robot=None) -> "Controller":
+        """Load and check an export (`export.load`); `robot` also checks the MJCF hash."""
+        return cls(export_lib.load(path, robot))
+
+    def reset(self, accel=None) -> None:
+        """Forget the strategies' phases; the filter starts on `accel`'s tilt (or the first
+        reading `step` sees)."""
+        self.rpy = None if accel is None else accel_tilt(accel)
+        self.hip_phase = np.zeros(2, np.int64)
+        self.hip_target = np.zeros(2)
+        self.hip_start = np.zeros(2)
+        # float32 like the trained controller's clock: 15 ticks of 0.02 s reach the 0.3 s
+        # timeout on the same tick as in the trials (in float64 one tick earlier).
+        self.hip_time = np.zeros(2, np.float32)
+        self.ps_step = False
+        self.step_target = np.zeros(2)
+        self.swing_leg = -1
+        self.step_started = False
+        self.bad_ticks = 0                 # ticks dropped for a non-finite reading
+        self._held = None                  # (θ_gyro, θ_foot, hip_q) of the last good tick
+
+    # --- the pieces, each the NumPy twin of a JAX function ---------------------------------
+    def observe(self, gyro, accel, joint_angles, support: int, dt_s: float):
+        """sensors.update: (θ_IMU, θ_gyro, θ_foot) after one reading."""
+        w = np.asarray(gyro, np.float64)
+        if self.rpy is None:
+            self.rpy = accel_tilt(accel)
+        roll, pitch = self.rpy
+        d_roll = w[0] + math.tan(pitch) * (math.sin(roll) * w[1] + math.cos(roll) * w[2])
+        d_pitch = math.cos(roll) * w[1] - math.sin(roll) * w[2]
+        predicted = self.rpy + dt_s * np.array([d_roll, d_pitch])
+        alpha = self.filter_tau_s / (self.filter_tau_s + dt_s)
+        self.rpy = alpha * predicted + (1.0 - alpha) * accel_tilt(accel)
+        q = np.asarray(joint_angles, np.float64)
+        leg = q[0:6] if support == LEFT else q[6:12]
+        return self.rpy.copy(), w[:2].copy(), foot_tilt(leg, self.rpy)
+
+    def _bin(self, x, edges):
+        return int(np.searchsorted(edges, abs(x), side="left")) if len(edges) else 0
+
+    def act(self, theta_imu, theta_gyro, theta_foot, ws, ps_hip, ps_step):
+        """policy.act (or the MLP): A = (p_aux, θ_target, x_capture), each (sagittal x,
+        lateral y)."""
+        if self.mlp is not None:
+            obs = np.concatenate([theta_imu, theta_gyro, theta_foot, np.eye(4)[int(ws)],
+                                  np.asarray(ps_hip, np.float64), [float(ps_step)]])
+            a = self.mlp(obs).reshape(3, 2)
+            d = self.mlp_deadband           # env.trigger_deadband
+            a[1:] = np.sign(a[1:]) * np.maximum(np.abs(a[1:]) - d, 0.0) / (1.0 - d)
+            u = a * self.limits[:, None]
+            return u[0], u[1], u[2]
+        comps = np.stack([theta_imu, theta_gyro, theta_foot], axis=-1)    # (roll/pitch, in)
+        x = comps[::-1] * np.array([1.0, -1.0])[:, None]                  # (channel, in)
+        u = np.zeros((3, 2))
+        for c in range(2):
+            cell = (self._bin(x[c, 0], self.edges["imu"]), self._bin(x[c, 1], self.edges["gyro"]),
+                    self._bin(x[c, 2], self.edges["foot"]), ws if self.use["ws"] else 0,
+                    int(ps_hip[c]) if self.use["ps_hip"] else 0,
+                    int(ps_step) if self.use["ps_step"] else 0)
+            w = {k: v[cell][:, c] for k, v in self.table.items()}          # (controller, in)
+            u[:, c] = f(x[c][None, :], w["deadband"], w["gain"], w["punch"], w["saturation"])
+        u = np.clip(u, -self.limits[:, None], self.limits[:, None])
+        return u[0], u[1], u[2]
+
+    def _swing_leg(self, ws, support, fall_y):
+        if ws in (DS1, SS):
+            pivot = support
+        elif ws == DS2:
+            pivot = 1 - support          # the foot that has just landed
+        else:
+            pivot = LEFT if fall_y > 0 else RIGHT
+        return 1 - pivot
+
+    def strategies(self, theta_target, x_capture, hip_q, phase: WalkPhase, dt_s, fall_y=0.0):
+        """recovery.step: the phases and the walk inputs, from A and the measured hips."""
+        fire = (self.hip_phase == IDLE) & (theta_target != 0.0)
+        bend = HIP_SIGN * np.asarray(hip_q, np.float64)
+        reached = np.abs(bend - self.hip_start) >= self.hip_reach * np.abs(self.hip_target)
+        t = (self.hip_time + np.float32(dt_s)).astype(np.float32)
+        going_done = (self.hip_phase == GOING) & (reached | (t >= np.float32(self.hip_timeout_s)))
+        return_done = (self.hip_phase == RETURNING) & (t >= np.float32(self.hip_return_s))
+        self.hip_phase = np.where(fire, GOING, np.where(going_done, RETURNING,
+                                  np.where(return_done, IDLE, self.hip_phase)))
+        self.hip_target = np.where(fire, theta_target, self.hip_target)
+        self.hip_start = np.where(fire, bend, self.hip_start)
+        self.hip_time = np.where(fire | going_done | return_done, np.float32(0.0), t)
+        share = np.where(self.hip_phase == GOING, 1.0, np.where(
+            self.hip_phase == RETURNING, 1.0 - self.hip_time / self.hip_return_s, 0.0))
+        hip_bend = self.hip_target * share
+
+        step_fire = (not self.ps_step) and bool(np.any(x_capture != 0.0))
+        if step_fire:
+            side = x_capture[1] if x_capture[1] != 0.0 else fall_y
+            self.swing_leg = self._swing_leg(phase.ws, phase.support, side)
+            self.step_target = np.array(x_capture, np.float64)
+        started = self.step_started or (self.ps_step and phase.on_capture_step)
+        finished = self.ps_step and self.step_started and not phase.on_capture_step
+        self.ps_step = (self.ps_step or step_fire) and not finished
+        self.step_started = started and self.ps_step
+        pending = self.ps_step and not self.step_started
+        added = (self.step_target == 0.0) & (np.asarray(x_capture) != 0.0) & self.step_add_axis
+        update = self.ps_step and self.step_started and not step_fire and bool(np.any(added))
+        if update:
+            self.step_target = np.where(added, np.asarray(x_capture, np.float64),
+                                        self.step_target)
+        level = (1.0 if (self.ps_step and self.level_swing) else 0.0) * np.ones(2)
+        return pending, update, HIP_SIGN * hip_bend, level, hip_bend
+
+    # --- one tick --------------------------------------------------------------------------
+    def step(self, gyro, accel, joint_angles, walk_phase: WalkPhase, dt_s: float | None = None
+             ) -> Output:
+        """One control tick (dt_s defaults to 1 / the export's control rate)."""
+        dt = 1.0 / self.control_hz if dt_s is None else float(dt_s)
+        w, a, q, ws, support = _check_step_args(gyro, accel, joint_angles, walk_phase, dt)
+        readings_ok = bool(np.isfinite(w).all() and np.isfinite(a).all()
+                           and np.isfinite(q[:12]).all())
+        hip_q = np.array([(q[2] + q[8]) / 2, (q[1] + q[7]) / 2])
+        if readings_ok:
+            theta_imu, theta_gyro, theta_foot = self.observe(w, a, q, support, dt)
+            self._held = (theta_gyro, theta_foot, hip_q)
+            ps_hip = (self.hip_phase == GOING).astype(np.int64)
+            p_aux, theta_target, x_capture = self.act(theta_imu, theta_gyro, theta_foot, ws,
+                                                      ps_hip, self.ps_step)
+        else:   # dropped: hold the estimates, ask nothing of the high level
+            self.bad_ticks += 1
+            zero = np.zeros(2)
+            theta_imu = zero if self.rpy is None else self.rpy.copy()
+            theta_gyro, theta_foot, hip_q = (zero, zero, zero) if self._held is None \
+                else self._held
+            p_aux, theta_target, x_capture = zero, zero, zero
+        # recovery.falling_y: the lateral tilt τ seconds ahead, toward +y.
+        fall_y = -(theta_imu[0] + np.float32(self.tau_s) * theta_gyro[0])
+        pending, update, hip_offset, level, _ = self.strategies(theta_target, x_capture, hip_q,
+                                                                walk_phase, dt, fall_y)
+        return Output(p_aux, theta_target, x_capture, (self.hip_phase == GOING).astype(np.int64),
+                      bool(self.ps_step), int(self.swing_leg), bool(pending),
+                      self.step_target.copy(), update, hip_offset, self.swing_kp_scale, level,
+                      theta_imu, theta_gyro.copy(), theta_foot.copy(), readings_ok)
+
+
+def _check_step_args(gyro, accel, joint_angles, walk_phase, dt):
+    """`Controller.step`'s arguments as float64 arrays and ints, or a ValueError naming the
+    one that is wrong (non-finite readings pass: `step` drops those ticks)."""
+    def vector(name, x, n, what, at_least=False):
+        v = np.asarray(x, np.float64)
+        if v.ndim != 1 or (v.size < n if at_least else v.size != n):
+            raise ValueError(f"runtime.Controller.step: {name} must be {what}, got shape "
+                             f"{v.shape}")
+        return v
+    w = vector("gyro", gyro, 3, "3 body rates (rad/s, x y z)")
+    a = vector("accel", accel, 3, "3 specific forces (m/s^2, x y z)")
+    q = vector("joint_angles", joint_angles, 12, "the joint angles in role order, at least the "
+               "12 leg joints", at_least=True)
+    ws, support = int(walk_phase.ws), int(walk_phase.support)
+    if ws not in (STOP, DS1, SS, DS2):
+        raise ValueError(f"runtime.Controller.step: walk_phase.ws must be 0-3 (STOP, DS1, SS, "
+                         f"DS2), got {walk_phase.ws}")
+    if support not in (LEFT, RIGHT):
+        raise ValueError(f"runtime.Controller.step: walk_phase.support must be 0 (left) or 1 "
+                         f"(right), got {walk_phase.support}")
+    if not (dt > 0 and math.isfinite(dt)):
+        raise ValueError(f"runtime.Controller.step: dt_s must be a positive number of "
+                         f"seconds, got {dt}")
+    return w, a, q, ws, support

@@ -1,0 +1,254 @@
+"""Stability regions compared and drawn: the paper's Fig. 3 (region over 2-D impulses) and
+Fig. 5 (pushes during walking, by walk phase).
+
+The sweep itself is `trial.stability_region`; this module names the tables people compare
+(none = the bare walk, default = the hand-tuned table, a learned export) and draws them.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+from pushrec_jax.control import policy, rollout, walk
+from pushrec_jax.deploy import export, runtime
+from pushrec_jax.sim import physics, sensors
+from pushrec_jax.sim import robot as robot_lib
+from pushrec_jax.task import trial
+
+COLOURS = {"none": "#888888", "default": "#1f77b4", "learned": "#d62728"}
+
+
+def named_table(name: str, spec, robot=None):
+    """'none', 'default' or a path to an export `.npz` -> (policy, TableSpec): a
+    `TableParams` and its spec, or for an MLP export an `mlp.MLPPolicy` and `spec` as given
+    (the MLP does not read the table's bins)."""
+
+    if name == "none":
+        return policy.zeros(spec), spec
+    if name == "default":
+        return policy.default_table(spec), spec
+    ex = export.load(name, robot)
+    if ex.policy_kind == "mlp":
+        return export.mlp_policy(ex), spec
+    return export.table_params(ex), export.table_spec(ex)
+
+
+def mlp_deadband(name: str) -> float | None:
+    """The trigger deadband (`recovery.mlp_deadband`) an MLP export was trained with, to
+    score it with (`PushRecoveryEnv.with_mlp_deadband`); None for a table, 'none' or
+    'default'. Exports written before the field existed were trained without one: 0."""
+
+    if name in ("none", "default"):
+        return None
+    ex = export.load(name)
+    return float(ex.recovery.get("mlp_deadband", 0.0)) if ex.policy_kind == "mlp" else None
+
+
+def region_polygon(region: trial.Region, phase: int = 0) -> np.ndarray:
+    """(D + 1, 2) closed polygon of the largest impulses survived, (J_x, J_y) in N*s."""
+    a = np.radians(region.directions_deg)
+    r = region.max_impulse_ns[phase]
+    xy = np.stack([r * np.cos(a), r * np.sin(a)], -1)
+    return np.concatenate([xy, xy[:1]])
+
+
+def plot_regions(regions: dict, path: str | os.PathLike | None = None, title: str = "",
+                 ax=None):
+    """Draw each named region: with several walk phases, the mean of the phases' radii
+    (solid, filled) and the worst phase's, direction by direction (dashed)."""
+    import matplotlib  # boundary: the backend is chosen before pyplot loads
+    if ax is None and path is not None:
+        matplotlib.use("Agg")
+    import matplotlib.pyplot as plt  # boundary: the backend is chosen before pyplot loads
+
+    own = ax is None
+    if own:
+        fig, ax = plt.subplots(figsize=(5.2, 5.2))
+    rmax = 0.1
+    # A region without a colour of its own takes the next free one of the cycle, the same
+    # for its fill and its line.
+    taken = {matplotlib.colors.to_hex(c) for c in COLOURS.values()}
+    free = iter(h for h in map(matplotlib.colors.to_hex,
+                               plt.rcParams["axes.prop_cycle"].by_key()["color"])
+                if h not in taken)
+    for name, reg in regions.items():
+        c = COLOURS.get(name) or next(free, None)
+        n_ph = reg.max_impulse_ns.shape[0]
+        area = float(np.mean(reg.area_ns2))
+        label = f"{name}: {area:.2f} N²s²" + (f" (mean of {n_ph} phases)" if n_ph > 1 else "")
+        if n_ph > 1:
+            worst = trial.Region(reg.directions_deg, reg.max_impulse_ns.min(axis=0)[None],
+                                 reg.area_ns2, reg.survived, reg.fitness)
+            p = region_polygon(worst)
+            ax.plot(p[:, 0], p[:, 1], "--", color=c, lw=1, alpha=0.8)
+        p = region_polygon(reg, 0) if n_ph == 1 else _mean_polygon(reg)
+        ax.fill(p[:, 0], p[:, 1], color=c, alpha=0.15)
+        ax.plot(p[:, 0], p[:, 1], "-o", color=c, ms=3, label=label)
+        rmax = max(rmax, float(reg.max_impulse_ns.max()))
+    lim = 1.1 * rmax
+    ax.set_xlim(-lim, lim)
+    ax.set_ylim(-lim, lim)
+    ax.set_aspect("equal")
+    ax.axhline(0, color="k", lw=0.5)
+    ax.axvline(0, color="k", lw=0.5)
+    ax.set_xlabel("J_x (N·s), + = push from behind")
+    ax.set_ylabel("J_y (N·s), + = push toward the left")
+    ax.set_title(title or "Stability region: largest impulse survived")
+    ax.legend(loc="lower left", fontsize=8)
+    ax.grid(alpha=0.3)
+    if own and path is not None:
+        fig.tight_layout()
+        fig.savefig(path, dpi=120)
+        plt.close(fig)
+    return ax
+
+
+def _mean_polygon(reg: trial.Region) -> np.ndarray:
+    mean = trial.Region(reg.directions_deg, reg.max_impulse_ns.mean(axis=0)[None],
+                        reg.area_ns2, reg.survived, reg.fitness)
+    return region_polygon(mean)
+
+
+# --- the same trials in MuJoCo C, the high level through the NumPy runtime -----------------
+
+def table_controller(cfg, robot, table):
+    """The robot runtime (`runtime.Controller`) for a table given as arrays (`none`, `default`),
+    through the same export file a trained table would come in."""
+
+
+    with tempfile.TemporaryDirectory() as d:
+        path = export.save(Path(d) / "reference.npz", cfg, robot, table)
+        return runtime.Controller.load(path, robot)
+
+
+def mujoco_trials(cfg, controller, pushes_ns, phase_ticks=(0,), robot=None, warmup_s=1.0,
+                  observe=None):
+    """Survival of each push in native MuJoCo (`mujoco.mj_step` at `cfg.sim.dt_s`).
+
+    The protocol of the MJX trials: from the standing keyframe, `warmup_s` of the bare walk
+    (standing still, or walking per `cfg.env`) plus `phase_tick` ticks, then a trial of
+    `env.trial_s` with the push at `push.time_s`. Each tick: the robot's readings go through
+    `controller` (a `runtime.Controller`, or None for the bare walk), its output through the
+    JAX walk controller, then `substeps` MuJoCo C steps of the servo law. With
+    `sensors.latency_ticks` = L the controller gets the readings L ticks late, as the walk's
+    own feedback does (`sensors.update`) and as the MJX trials' high level does; the
+    first L come from the start state's latency pipe. No sensor noise is added here.
+    `observe(a, b, d, pushed)`, if given, is called after every MuJoCo step of trial (phase
+    a, push b) with its `MjData` and whether the push was delivered in that step
+    (`capturability.measure_shed`).
+    Returns fell (len(phase_ticks), len(pushes_ns)) bool.
+    """
+
+
+    robot = robot or robot_lib.load(dt_s=cfg.sim.dt_s)
+    spec, m = robot.spec, robot.model
+    params = walk.walk_params(cfg.walk, spec)
+    dt = 1.0 / cfg.sim.control_hz
+    substeps = cfg.sim.substeps
+    vx = cfg.env.walk_vx if cfg.env.walk == "forward" else 0.0
+    command = walk.WalkCommand.make(vx, 0.0, 0.0, cfg.env.walk != "stop")
+    walk_tick = jax.jit(lambda w, o, i: walk.walk_step(params, w, command, i, o, dt))
+    sense = jax.jit(lambda s, sd, sup: sensors.update(cfg.sensors, params.leg, s,
+                                                      sensors.read(spec, sd), sup, dt))
+    start = jax.jit(lambda sd: rollout.start_loop(robot, cfg, params, rollout._SensorData(sd)))
+    zero = walk.WalkInputs.zero()
+    n_ticks = int(round(cfg.env.trial_s / dt))
+    push_step = int(round(cfg.push.time_s / cfg.sim.dt_s))
+    warm = int(round(warmup_s / dt))
+    torso = spec.torso_body_id
+    tilt_max = np.radians(cfg.env.fall_tilt_deg)
+    low = cfg.env.fall_height * spec.torso_height_m
+
+    def inputs_from(out):
+        return zero._replace(
+            p_aux=jnp.asarray(out.p_aux, jnp.float32),
+            step_override=jnp.asarray(out.step_override),
+            step_target=jnp.asarray(out.step_target, jnp.float32),
+            step_update=jnp.asarray(out.step_update),
+            swing_leg=jnp.asarray(out.swing_leg, jnp.int32),
+            swing_kp_scale=jnp.asarray(out.swing_kp_scale, jnp.float32),
+            hip_offset=jnp.asarray(out.hip_offset, jnp.float32),
+            swing_level=jnp.asarray(out.swing_level, jnp.float32),
+            arm_offset=jnp.asarray(out.hip_offset * runtime.HIP_SIGN if controller is not None
+                                   and controller.hip_arms else np.zeros(2), jnp.float32))
+
+    def warmed(ticks):
+        d = mujoco.MjData(m)
+        d.qpos[:] = spec.qpos_stand
+        mujoco.mj_forward(m, d)
+        loop = start(d.sensordata.copy())
+        w, s, obs = loop.walk, loop.sensors, loop.obs
+        ws = jnp.asarray(walk.STOP)
+        for _ in range(ticks):
+            w, out = walk_tick(w, obs, zero)
+            ws = out.ws
+            q_t, kp = np.asarray(out.q_target, np.float64), np.asarray(out.kp_scale, np.float64)
+            for _ in range(substeps):
+                physics.mj_step(m, spec, d, q_t, kp)
+            s, obs = sense(s, d.sensordata.copy(), w.support)
+        return d, w, s, obs, ws
+
+    fell = np.zeros((len(phase_ticks), len(pushes_ns)), bool)
+    for a, ph in enumerate(phase_ticks):
+        d0, w0, s0, obs0, ws0 = warmed(warm + int(ph) + 1)   # as env._make_starts
+        for b, push in enumerate(np.asarray(pushes_ns, np.float64)):
+            d = mujoco.MjData(m)
+            d.qpos[:], d.qvel[:], d.act[:] = d0.qpos, d0.qvel, d0.act
+            d.time = 0.0
+            mujoco.mj_forward(m, d)
+            w, s, obs = w0, s0, obs0
+            inputs = zero
+            if controller is not None:
+                controller.reset()
+                controller.rpy = np.asarray(s0.rpy, np.float64)
+                # The readings on their way to the controller, oldest first (sensors._delay).
+                pipe = [tuple(np.asarray(x[k], np.float64) for x in s0.delayed)
+                        for k in range(cfg.sensors.latency_ticks)]
+            step_i = 0
+            for _ in range(n_ticks):
+                w, out = walk_tick(w, obs, inputs)
+                q_t, kp = np.asarray(out.q_target, np.float64), np.asarray(out.kp_scale,
+                                                                              np.float64)
+                for _ in range(substeps):
+                    physics.mj_step(m, spec, d, q_t, kp, push if step_i == push_step else None)
+                    if observe is not None:
+                        observe(a, b, d, step_i == push_step)
+                    step_i += 1
+                s, obs = sense(s, d.sensordata.copy(), w.support)
+                rot = d.xmat[torso].reshape(3, 3)
+                if (not np.all(np.isfinite(d.qpos)) or np.arccos(np.clip(rot[2, 2], -1, 1))
+                        > tilt_max or d.xpos[torso, 2] < low):
+                    fell[a, b] = True
+                    break
+                if controller is not None:
+                    sd = d.sensordata
+                    pipe.append((sd[spec.gyro_adr:spec.gyro_adr + 3].copy(),
+                                 sd[spec.accel_adr:spec.accel_adr + 3].copy(),
+                                 sd[spec.encoder_adr].copy()))
+                    gyro, accel, encoders = pipe.pop(0)
+                    r = controller.step(gyro, accel, encoders,
+                                        runtime.WalkPhase(int(out.ws), int(w.support),
+                                                          bool(w.overridden & w.active)), dt)
+                    inputs = inputs_from(r)
+    return fell
+
+
+def mujoco_region(cfg, controller, grid: trial.Grid, robot=None) -> trial.Region:
+    """`trial.stability_region`'s sweep with MuJoCo C physics (see `mujoco_trials`)."""
+    d = np.radians(np.asarray(grid.directions_deg))
+    mags = np.asarray(grid.magnitudes_ns)
+    pushes = np.stack([np.outer(np.cos(d), mags), np.outer(np.sin(d), mags)], -1).reshape(-1, 2)
+    fell = mujoco_trials(cfg, controller, pushes, grid.phases, robot)
+    shape = (len(grid.phases), len(grid.directions_deg), len(mags))
+    survived = ~fell.reshape(shape)
+    r = trial.largest_survived(mags, survived)
+    return trial.Region(np.asarray(grid.directions_deg), r,
+                        trial.region_area(grid.directions_deg, r), survived,
+                        np.zeros(shape))

@@ -1,0 +1,693 @@
+"""Training the table: one jitted `train_step`, a thin episode loop, metrics and checkpoints.
+
+Each episode, as in the paper's algorithm (Sec. IV.B, Kohl & Stone's policy gradient):
+
+    candidates = es.ask(state)                  # C perturbed tables
+    pushes     = draw P pushes                  # shared by every candidate (CRN)
+    fitness    = mean over pushes of trial fitness(candidate, push)
+    state      = es.tell(state, candidates, fitness)
+
+`train_step` also evaluates the current table (the ES mean) on the same pushes, which is
+what the progress bar and `fitness_*` report. Per-episode keys come from
+`fold_in(PRNGKey(seed), episode)`, so a run resumed from episode k draws exactly what an
+uninterrupted one would.
+
+Presets (`PRESETS`) are lists of `--set` overrides on the default `Config`:
+`quick` (a 2-core CPU in minutes; pushed walking forward, the ankle learned), `paper`
+(20 trials x 100 episodes), `gpu` (thousands of trials per episode on one accelerator).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import time
+from pathlib import Path
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.flatten_util import ravel_pytree
+from tqdm.auto import tqdm
+
+from pushrec_jax import config as config_lib
+from pushrec_jax.config import Config, ConfigError, TableSpec
+from pushrec_jax.control import policy
+from pushrec_jax.deploy import export
+from pushrec_jax.eval import evaluate
+from pushrec_jax.learn import checkpoint, es
+from pushrec_jax.task import trial
+from pushrec_jax.task.env import PushRecoveryEnv
+
+PRESETS: dict[str, list[str]] = {
+    # A real improvement on a 2-core CPU in under 10 minutes: the paper's small table and
+    # optimiser, a few pushes per candidate so the comparison is not one push's luck.
+    # Pushed while walking forward at 0.12 m/s, where the hand-tuned start is weakest, and
+    # learning the ankle (p_aux: continuous, no threshold to cross) from it: standing, no
+    # variant beat the start at this budget (docs/TRAINING.md, sessions 4-12). Pushes in
+    # 1.0-2.0 N s; the region to 2.0 N s at 0.25 N s (no table survives more walking).
+    "quick": ["es.algorithm=kohl_stone", "es.candidates=16", "es.trials=64",
+              "es.sigma=0.3", "es.learning_rate=0.5", "es.impulse_min_ns=1.0",
+              "es.impulse_max_ns=2.0", "env.walk=forward", 'es.learn=["ankle"]',
+              "train.episodes=30", "train.checkpoint_every=5", "train.region_max_ns=2.0",
+              "train.region_magnitudes=8"],
+    # The paper's budget: 20 trials per episode, 100 episodes, its optimiser.
+    "paper": ["es.algorithm=kohl_stone", "es.candidates=20", "es.trials=20",
+              "es.sigma=0.3", "es.learning_rate=0.5", "train.episodes=100"],
+    # Thousands of trials per episode on one accelerator: OpenES, the large table.
+    # dt 0.004 s (5 physics steps a tick): half the physics of 0.002 for the 3-minute
+    # budget; the standing region of none / default moves 0.00 / -0.55 N^2 s^2 (one grid
+    # step in 3 of 16 directions, docs/PERFORMANCE.md), and compare.py scores at 0.002.
+    "gpu": ["sim.dt_s=0.004", "table.imu_edges=[0.05,0.15]", "table.gyro_edges=[0.5,1.5]",
+            "table.foot_edges=[0.05]", "table.use_ws=true", "table.use_ps_hip=true",
+            "table.use_ps_step=true", "es.algorithm=openes", "es.candidates=512",
+            "es.trials=4096", "es.sigma=0.2", "es.learning_rate=0.05",
+            "es.optimizer=adam", "train.episodes=100", "train.region_magnitudes=20"],
+}
+
+# The unit of each table parameter, per input (θ_IMU rad, θ_gyro rad/s, θ_foot rad) and per
+# controller output (p_aux m, θ_target rad, x_capture m): one σ fits them all (es.py).
+INPUT_UNIT = np.array([0.05, 0.5, 0.05], np.float32)
+OUTPUT_UNIT = np.array([0.01, 0.1, 0.03], np.float32)
+
+
+def preset_config(name: str, overrides: list[str] = (), base: Config | None = None) -> Config:
+    """The preset's `Config` with `overrides` applied after it; validated."""
+    if name not in PRESETS:
+        raise ConfigError(f"unknown preset {name!r} (choose from {', '.join(PRESETS)})")
+    cfg = config_lib.apply_overrides(base or Config(), PRESETS[name])
+    cfg = config_lib.apply_overrides(cfg, list(overrides)).validate()
+    check_init(cfg)
+    return cfg
+
+
+def check_init(cfg: Config) -> None:
+    """A `train.init` export must exist and fit `cfg.table` (one line, before any compile)."""
+    if cfg.train.init not in ("default", "zeros"):
+        init_table_spec(cfg.train.init, cfg.table)
+
+
+def init_table_spec(path: str, table: TableSpec) -> TableSpec:
+    """Check that `path` (train.init) is a table export whose bins are `table`'s.
+
+    Not part of `Config.validate`: an export's config names the file it started from, and
+    the export must load where that file is not (the robot, another checkout)."""
+    try:
+        ex = export.load(path)
+        if ex.policy_kind != "table":
+            raise export.ExportError(f"policy_kind is {ex.policy_kind!r}, not 'table'")
+    except export.ExportError as err:
+        raise ConfigError(f"train.init={path}: {err}") from None
+    spec = export.table_spec(ex)
+    if spec != table:
+        what = (f"cells {ex.cells()}, this config's {table.cells}" if ex.cells() != table.cells
+                else "other bin edges than this config's table")
+        raise ConfigError(f"train.init={path}: its table has {what}; set table.* to match "
+                          f"(the gpu preset's table for the large exports)")
+    return spec
+
+
+def start_table(cfg: Config) -> policy.TableParams:
+    """The table training starts from (`train.init`): the hand-tuned one, zeros, or an
+    export's table (`check_init`: it exists and its bins are `cfg.table`'s)."""
+    if cfg.train.init == "default":
+        return policy.default_table(cfg.table)
+    if cfg.train.init == "zeros":
+        return policy.zeros(cfg.table)
+    check_init(cfg)
+    return export.table_params(export.load(cfg.train.init))
+
+
+def parameter_bounds(cfg: Config) -> tuple[policy.TableParams, policy.TableParams,
+                                           policy.TableParams]:
+    """(scale, lower, upper) as tables: deadband, saturation >= 0; punch in [0, limit];
+    saturation <= limit; gains free."""
+    shp = policy.shape(cfg.table)
+    r = cfg.recovery
+    limit = np.array([r.p_aux_max_m, r.theta_target_max_rad, r.x_capture_max_m], np.float32)
+    out = OUTPUT_UNIT[:, None, None]
+    inp = INPUT_UNIT[None, None, :]
+    lim = limit[:, None, None]
+    b = lambda a: np.broadcast_to(np.asarray(a, np.float32), shp)  # noqa: E731
+    inf = np.float32(np.inf)
+    scale = policy.TableParams(b(inp), b(out / inp), b(out), b(out))
+    lower = policy.TableParams(b(0.0), b(-inf), b(0.0), b(0.0))
+    upper = policy.TableParams(b(inf), b(inf), b(lim), b(lim))
+    return scale, lower, upper
+
+
+class EpisodeMetrics(NamedTuple):
+    fitness: jnp.ndarray        # the current table, mean over the episode's pushes
+    fall_rate: jnp.ndarray      # ... and its share of falls
+    fitness_mean: jnp.ndarray   # candidates: mean fitness
+    fitness_best: jnp.ndarray   # candidates: best fitness
+    candidate_fall_rate: jnp.ndarray
+    cells_visited: jnp.ndarray  # share of (table cell, channel) pairs any trial read
+
+
+class Trainer:
+    """Holds the env, the strategy and the jitted `train_step` of one configuration."""
+
+    def __init__(self, cfg: Config, robot=None, devices=None):
+        self.cfg = cfg.validate()
+        # Each episode's candidates x pushes are split over these (all, by default; one
+        # device runs the same program): trial.evaluate_sharded.
+        self.mesh = trial.trial_mesh(devices)
+        n_dev = int(self.mesh.devices.size)
+        self.shards = cfg.train.shards or n_dev
+        if self.shards % n_dev:
+            raise ConfigError(f"train.shards={self.shards} is not a multiple of the {n_dev} "
+                              f"devices")
+        # Shardings fixed in and out of every program: one compilation whatever the inputs'
+        # placement (fresh, resumed from NumPy, or the last step's output).
+        rep = jax.sharding.NamedSharding(self.mesh, jax.sharding.PartitionSpec())
+        self.replicated = rep
+        e = cfg.es
+        self.strategy = es.make(e.algorithm, e.candidates, e.optimizer)
+        self.hyper = es.ESHyper(jnp.float32(e.sigma), jnp.float32(e.learning_rate))
+        start = start_table(cfg)
+        self.x0, self.unravel = ravel_pytree(start)
+        self.scale, self.lower, self.upper = (ravel_pytree(t)[0]
+                                              for t in parameter_bounds(cfg))
+        # Entries held at their start (`held_entries`): lower = upper = x0.
+        held = jnp.asarray(held_entries(cfg, start))
+        held = ravel_pytree(policy.TableParams(*(held,) * 4))[0]
+        self.lower = jnp.where(held, self.x0, self.lower)
+        self.upper = jnp.where(held, self.x0, self.upper)
+        if not np.any(np.asarray(self.lower) < np.asarray(self.upper)):
+            raise ConfigError(f"es.learn={list(e.learn)}, es.learn_ws={list(e.learn_ws)} "
+                              f"with es.hold_off={e.hold_off} leaves no table entry to learn")
+        self.env = PushRecoveryEnv(cfg, robot)     # after the checks: it compiles a tick
+        # One episode is three programs. The trials run on the whole mesh; the optimiser's
+        # maths (ask, tell) run on one device in programs that do not depend on the mesh,
+        # so they compile to the same code, and round alike, on any device count (inside
+        # one SPMD program XLA fused them differently on 1 and 4 devices: 4.5e-8 apart).
+        one = jax.sharding.SingleDeviceSharding(self.mesh.devices.flat[0])
+        self.one = one
+        self._ask = jax.jit(self._ask_fn, in_shardings=one, out_shardings=one)
+        self._draw = jax.jit(self._draw_fn, static_argnums=1, out_shardings=rep)
+        self._trials = jax.jit(self._trials_fn, in_shardings=rep, out_shardings=rep)
+        # An episode's (table, push) pairs never change: placed once, not every episode.
+        self._pairs = jax.device_put(self._episode_pairs(), rep)
+        self._tell = jax.jit(self._tell_fn, in_shardings=one, out_shardings=one)
+        # K settings of (σ, learning rate) in lockstep: one program, the same pushes and
+        # perturbation draws for every setting (common random numbers across the sweep).
+        self.sweep_step = jax.jit(jax.vmap(self._train_step_fn, in_axes=(0, 0, None)),
+                                  in_shardings=rep, out_shardings=rep)
+
+    @property
+    def trials_per_episode(self) -> int:
+        """Trials the optimiser sees per episode (the current table's are extra)."""
+        return self.cfg.es.candidates * self.cfg.es.pushes
+
+    def init(self) -> es.ESState:
+        return self.place(es.init(self.strategy, self.x0, self.hyper, self.scale, self.lower,
+                                  self.upper))
+
+    def checkpoint_template(self):
+        """The structure a checkpoint holds: the ES state, and with `train.select_best`
+        the best validated table too (`Best`)."""
+        state = self.init()
+        if self.cfg.train.select_best:
+            return state, Best(state.mean, jnp.float32(0), jnp.int32(0), jnp.float32(0))
+        return state
+
+    def place(self, tree):
+        """`tree` on the optimiser's device, as `train_step` takes and returns it (a state
+        made elsewhere, e.g. loaded from a checkpoint, would otherwise compile it again)."""
+        return jax.device_put(tree, self.one)
+
+    def compilations(self) -> int:
+        """Compilations of `train_step`'s MJX-free and MJX programs so far (3 once it has
+        run: ask, trials, tell; validation reuses the trials' program)."""
+        return sum(f._cache_size() for f in (self._ask, self._trials, self._tell))
+
+    @property
+    def validation_size(self) -> int:
+        """Pushes of the validation set: as many trials as an episode runs, (C + 1) P, so
+        that validation runs through the episode's own compiled trial program."""
+        return (self.cfg.es.candidates + 1) * self.cfg.es.pushes
+
+    def validation_pushes(self, seed: int) -> trial.Pushes:
+        """The fixed validation set of a run: `validation_size` pushes from the training
+        distribution, drawn once from the seed with a key no episode uses."""
+        key = jax.random.fold_in(jax.random.PRNGKey(seed), VALIDATION_STREAM)
+        return self._draw(key, self.validation_size)
+
+    def validate(self, state: es.ESState, pushes: trial.Pushes) -> float:
+        """Mean fitness of the current table (`state.mean`) on the validation `pushes`:
+        one table against every push, through the episode's trial program."""
+        c, v = self.cfg.es.candidates, self.validation_size
+        cand = jnp.broadcast_to(state.mean, (c,) + state.mean.shape)
+        pairs = (jnp.full((v,), c, jnp.int32), jnp.arange(v, dtype=jnp.int32))
+        res = self._trials(jax.device_put((cand, state.mean), self.replicated), pushes,
+                           *jax.device_put(pairs, self.replicated))
+        return float(jnp.mean(res.fitness))
+
+    def evaluate(self, tables: policy.TableParams, pushes: trial.Pushes) -> trial.TrialResult:
+        """Every table of `tables` (leading axis N) against every push of `pushes` (M): a
+        TrialResult of (N, M) arrays, as `trial.evaluate` gives, but through the episode's
+        own compiled trial program, so it compiles nothing (`trial.stability_region`'s
+        `evaluate_fn`: the final region of `finish`, the notebooks' sweeps).
+
+        The N x M pairs run in blocks of `validation_size` trials, each block's tables in
+        the program's C + 1 table slots; the last block repeats its last pair. A trial's
+        result does not depend on the others of its block, but XLA may round its last bits
+        differently from `trial.evaluate`'s program (`trial.evaluate_sharded`).
+        """
+        flat = np.asarray(jax.vmap(lambda t: ravel_pytree(t)[0])(tables))
+        if flat.ndim != 2 or flat.shape[1] != self.x0.size:
+            raise ConfigError(f"Trainer.evaluate: tables of {flat.shape[1:]} numbers, this "
+                              f"trainer's table has {self.x0.size}")
+        n, m = flat.shape[0], int(pushes.impulse_ns.shape[0])
+        if n == 0 or m == 0:
+            raise ConfigError(f"Trainer.evaluate: {n} tables x {m} pushes, nothing to run")
+        slots, v = self.cfg.es.candidates + 1, self.validation_size
+        ti, pi = np.repeat(np.arange(n), m), np.tile(np.arange(m), n)
+        parts, b = [], 0
+        while b < n * m:
+            # The next block: up to v pairs (table-major) whose tables fit the slots.
+            e = min(b + v, n * m)
+            while np.unique(ti[b:e]).size > slots:
+                e -= 1
+            used, slot = np.unique(ti[b:e], return_inverse=True)
+            rows = flat[np.resize(used, slots)]          # unused slots repeat a table
+            k = np.resize(np.arange(b, e), v)            # padded: the last pair repeated
+            k[e - b:] = e - 1
+            idx = np.resize(slot, v)
+            idx[e - b:] = slot[-1]
+            block = jax.tree.map(lambda x: jnp.asarray(x)[pi[k]], pushes)
+            res = self._trials(jax.device_put((rows[:-1], rows[-1]), self.replicated),
+                               jax.device_put(block, self.replicated),
+                               *jax.device_put((jnp.asarray(idx, jnp.int32),
+                                                jnp.arange(v, dtype=jnp.int32)),
+                                               self.replicated))
+            parts.append(jax.tree.map(lambda x, c=e - b: np.asarray(x)[:c], res))
+            b = e
+        return jax.tree.map(lambda *x: np.concatenate(x).reshape((n, m) + x[0].shape[1:]),
+                            *parts)
+
+    def table(self, state: es.ESState) -> policy.TableParams:
+        return policy.project(self.unravel(state.mean))
+
+    def train_step(self, state: es.ESState, hyper: es.ESHyper, key):
+        """One episode: (new state, EpisodeMetrics). Three jitted programs, each compiled
+        once: ask (one device), the trials (the mesh), tell (one device)."""
+        k_ask, k_push = jax.random.split(key)
+        cand = self._ask(state, hyper, k_ask)
+        trials = self._trials(jax.device_put((cand, state.mean), self.replicated),
+                              self._draw(k_push, self.cfg.es.pushes), *self._pairs)
+        return self._tell(state, cand, jax.device_put(trials, self.one), hyper)
+
+    # The three stages as pure functions; `_train_step_fn` chains them in one program
+    # (sweep_step vmaps it over settings).
+    def _ask_fn(self, state, hyper, k_ask):
+        return es.ask(self.strategy, state, k_ask, hyper)               # (C, n)
+
+    def _draw_fn(self, key, n: int):
+        """n pushes from the training distribution, padded (repeated) to the trial
+        program's `validation_size` pushes."""
+        e = self.cfg.es
+        pushes = trial.draw_pushes(self.env, key, n, e.impulse_min_ns, e.impulse_max_ns)
+        v = self.validation_size
+        return jax.tree.map(lambda x: jnp.resize(x, (v,) + x.shape[1:]), pushes)
+
+    def _episode_pairs(self):
+        """(table, push) indices of an episode: every table of (C candidates, the mean)
+        against each of the first P pushes."""
+        p = self.cfg.es.pushes
+        idx = np.arange((self.cfg.es.candidates + 1) * p)
+        return np.asarray(idx // p, np.int32), np.asarray(idx % p, np.int32)
+
+    def _trials_fn(self, cand_mean, pushes, table_index, push_index):
+        """The flat trials (a TrialResult of (N,) arrays) of the given (table, push) pairs;
+        tables are the C candidates then the mean."""
+        cand, mean = cand_mean
+        tables = jax.vmap(self.unravel)(jnp.concatenate([cand, mean[None]]))
+        return trial.evaluate_pairs(self.env, tables, pushes, table_index, push_index,
+                                    self.mesh, self.shards)
+
+    def _tell_fn(self, state, cand, trials, hyper):
+        shape = (self.cfg.es.candidates + 1, self.cfg.es.pushes)   # (C + 1, P)
+        fit, fell = (jnp.mean(x.reshape(shape), axis=1)
+                     for x in (trials.fitness, trials.fell.astype(jnp.float32)))
+        visited = jnp.any(trials.visited.reshape(shape + trials.visited.shape[1:]),
+                          axis=1)                                         # (C+1, k, 2)
+        entries = None
+        if self.cfg.es.visited_only:
+            spec = self.cfg.table
+            entries = jax.vmap(lambda v: ravel_pytree(policy.entries_of_cells(spec, v))[0])(
+                visited[:-1])
+        new = es.tell(self.strategy, state, cand, fit[:-1], hyper, entries)
+        return new, EpisodeMetrics(fit[-1], fell[-1], jnp.mean(fit[:-1]), jnp.max(fit[:-1]),
+                                   jnp.mean(fell[:-1]), jnp.mean(jnp.any(visited, axis=0)))
+
+    def _train_step_fn(self, state, hyper, key):
+        k_ask, k_push = jax.random.split(key)
+        cand = self._ask_fn(state, hyper, k_ask)
+        return self._tell_fn(state, cand, self._trials_fn(
+            (cand, state.mean), self._draw_fn(k_push, self.cfg.es.pushes), *self._pairs),
+            hyper)
+
+
+# The validation set's key stream: fold_in(PRNGKey(seed), this) is never an episode's key
+# (episodes fold in 0 .. episodes - 1).
+VALIDATION_STREAM = 2**31 - 1
+
+
+def episode_key(seed: int, episode: int):
+    return jax.random.fold_in(jax.random.PRNGKey(seed), episode)
+
+
+# --- the run on disk --------------------------------------------------------------------
+
+METRIC_FIELDS = ("episode", "fitness", "fall_rate", "fitness_mean", "fitness_best",
+                 "candidate_fall_rate", "trials_per_s", "wall_s", "validation_fitness",
+                 "cells_visited")
+
+
+def check_out_dir(out: str | os.PathLike) -> Path:
+    """Create `out` (or find it) and prove it writable; ConfigError otherwise."""
+    out = Path(out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / ".write_test"
+        probe.write_text("ok")
+        probe.unlink()
+    except OSError as err:
+        raise ConfigError(f"--out {out}: cannot write there ({err.strerror or err})") from None
+    return out
+
+
+def _rewrite_metrics(out: Path, rows: list[dict]) -> None:
+    """metrics.jsonl and metrics.csv holding exactly `rows` (atomic replace of each)."""
+    for name, write in (("metrics.jsonl", _write_jsonl), ("metrics.csv", _write_csv)):
+        tmp = out / f".{name}.tmp"
+        with open(tmp, "w", newline="") as f:
+            write(f, rows)
+        os.replace(tmp, out / name)
+
+
+def _write_jsonl(f, rows):
+    for r in rows:
+        f.write(json.dumps(r) + "\n")
+
+
+def _write_csv(f, rows):
+    w = csv.DictWriter(f, fieldnames=METRIC_FIELDS)
+    w.writeheader()
+    w.writerows(rows)
+
+
+def _read_metrics(out: Path) -> list[dict]:
+    p = out / "metrics.jsonl"
+    if not p.is_file():
+        return []
+    return [json.loads(line) for line in p.read_text().splitlines() if line.strip()]
+
+
+class Best(NamedTuple):
+    """The best table so far on the validation set (`train.select_best`)."""
+
+    mean: jnp.ndarray       # flat table vector
+    fitness: jnp.ndarray    # its mean validation fitness
+    episode: jnp.ndarray    # episodes trained when it was scored (0: the start)
+    start: jnp.ndarray      # the starting table's validation fitness
+
+
+class RunResult(NamedTuple):
+    trainer: Trainer
+    cfg: Config                       # the run's (the trainer's, but for train.episodes)
+    state: es.ESState
+    rows: list
+    wall_s: float
+    compile_s: float
+    best: Best | None = None          # None unless train.select_best
+
+    @property
+    def learned(self):
+        """The table the run hands over: the best validated one, else the last."""
+        if self.best is not None:
+            return self.trainer.table(self.state._replace(mean=self.best.mean))
+        return self.trainer.table(self.state)
+
+
+def train(cfg: Config, out: str | os.PathLike, seed: int = 0, resume: bool = False,
+          stop_after: int | None = None, progress: bool = True, robot=None,
+          on_episode: Callable[[dict], None] | None = None,
+          trainer: Trainer | None = None) -> RunResult:
+    """Run (or resume) the episode loop, writing metrics and checkpoints under `out`.
+
+    `stop_after` ends the loop after that many episodes in total (as if interrupted); the
+    checkpoint then holds the state reached. A resume may raise `train.episodes` (the
+    only field it may change, `checkpoint.same_run`) to go on past a finished run; the rows'
+    wall clock counts on from the earlier calls. Pass a `trainer` built for the same `cfg`
+    to reuse its compiled `train_step`.
+    """
+    t_start = time.perf_counter()
+    out = check_out_dir(out)
+    cfg_json = config_lib.to_json(cfg)
+    ckpt = out / "checkpoint.npz"
+    if resume and ckpt.is_file():
+        reached = checkpoint.check_config(ckpt, cfg_json)     # before anything compiles
+        if reached > cfg.train.episodes:
+            raise ConfigError(f"train.episodes={cfg.train.episodes} is fewer than the "
+                              f"{reached} episodes {ckpt} has reached")
+    if trainer is not None and not checkpoint.same_run(config_lib.to_json(trainer.cfg),
+                                                       cfg_json):
+        raise ConfigError("train: the trainer passed in was built for another config")
+    trainer = trainer or Trainer(cfg, robot)
+    state, start = trainer.init(), 0
+    validate = cfg.train.select_best
+    val_pushes = trainer.validation_pushes(seed) if validate else None
+    best = None
+    rows: list[dict] = []
+    if resume and ckpt.is_file():
+        loaded, start = checkpoint.load(ckpt, trainer.checkpoint_template(), cfg_json)
+        state, best = loaded if validate else (loaded, None)
+        state = trainer.place(state)
+        rows = [r for r in _read_metrics(out) if r["episode"] < start]
+        if rows:     # wall clock counts on from the run's earlier calls
+            t_start -= rows[-1]["wall_s"]
+    t_val0 = time.perf_counter()
+    if validate and best is None:
+        # The start, scored before any episode: the table to beat. (The first call of the
+        # trial program: its compile is counted in `compile_s` with the first episode's.)
+        v0 = jnp.float32(trainer.validate(state, val_pushes))
+        best = Best(state.mean, v0, jnp.int32(0), v0)
+    t_val0 = time.perf_counter() - t_val0
+    (out / "config.json").write_text(cfg_json)
+    _rewrite_metrics(out, rows)
+    end = cfg.train.episodes if stop_after is None else min(stop_after, cfg.train.episodes)
+    bar = None
+    if progress:
+        bar = tqdm(total=cfg.train.episodes, initial=start, unit="ep", dynamic_ncols=True)
+    compile_s = 0.0
+    n_trials = trainer.trials_per_episode + cfg.es.pushes
+    with open(out / "metrics.jsonl", "a") as fj, open(out / "metrics.csv", "a", newline="") as fc:
+        writer = csv.DictWriter(fc, fieldnames=METRIC_FIELDS)
+        for ep in range(start, end):
+            t0 = time.perf_counter()
+            new, m = trainer.train_step(state, trainer.hyper, episode_key(seed, ep))
+            m = jax.tree.map(float, jax.device_get(m))
+            dt = time.perf_counter() - t0
+            if ep == start:
+                compile_s = dt + t_val0
+            state = new
+            done = ep + 1
+            keep = done % cfg.train.checkpoint_every == 0 or done == end
+            val = None
+            if keep and validate:
+                val = trainer.validate(state, val_pushes)
+                if val > float(best.fitness):
+                    best = best._replace(mean=state.mean, fitness=jnp.float32(val),
+                                         episode=jnp.int32(done))
+            row = dict(episode=ep, **m._asdict(), trials_per_s=n_trials / dt,
+                       wall_s=time.perf_counter() - t_start, validation_fitness=val)
+            rows.append(row)
+            fj.write(json.dumps(row) + "\n")
+            fj.flush()
+            writer.writerow(row)
+            fc.flush()
+            if bar is not None:
+                bar.set_postfix(fitness=f"{m.fitness:.3f}", falls=f"{m.fall_rate:.0%}",
+                                trials_s=f"{n_trials / dt:.0f}")
+                bar.update(1)
+            if on_episode is not None:
+                on_episode(row)
+            if keep:
+                checkpoint.save(ckpt, (state, best) if validate else state, done, cfg_json)
+                # The table as it stood, exported (stability_region.py --params takes it):
+                # what the region-against-budget curves are drawn from.
+                export.save(out / "snapshots" / f"episode_{done:04d}.npz", cfg,
+                            trainer.env.robot, trainer.table(state))
+    if bar is not None:
+        bar.close()
+    return RunResult(trainer, cfg, state, rows, time.perf_counter() - t_start, compile_s, best)
+
+
+class SweepResult(NamedTuple):
+    hypers: es.ESHyper          # (K,) the settings
+    state: es.ESState           # (K, ...) their final states
+    rows: list                  # rows[k]: metric dicts per episode, as in metrics.jsonl
+    wall_s: float
+
+
+def sweep(trainer: Trainer, sigmas, learning_rates, episodes: int, seed: int = 0,
+          progress: bool = False) -> SweepResult:
+    """Train K = len(sigmas) tables side by side, setting k with (sigmas[k],
+    learning_rates[k]), in one vmapped `train_step` per episode: every setting faces the
+    same pushes. Nothing is written to disk; `trainer.table` of `state` slices gives the
+    tables (`sweep_tables`)."""
+    sig = np.asarray(sigmas, np.float32).reshape(-1)
+    lr = np.asarray(learning_rates, np.float32).reshape(-1)
+    if sig.shape != lr.shape or sig.size < 1:
+        raise ConfigError(f"sweep: need as many sigmas as learning rates, got {sig.size} "
+                          f"and {lr.size}")
+    if not (np.all(np.isfinite(sig)) and np.all(sig > 0) and np.all(np.isfinite(lr))
+            and np.all(lr > 0)):
+        raise ConfigError("sweep: sigmas and learning rates must be finite and > 0")
+    if not (isinstance(episodes, int) and episodes >= 1):
+        raise ConfigError(f"sweep: episodes must be a positive integer, got {episodes!r}")
+    hypers = es.ESHyper(jnp.asarray(sig), jnp.asarray(lr))
+    state = jax.device_put(jax.vmap(lambda h: es.init(trainer.strategy, trainer.x0, h,
+                                                      trainer.scale, trainer.lower,
+                                                      trainer.upper))(hypers),
+                           trainer.replicated)
+    rows: list[list[dict]] = [[] for _ in sig]
+    n_trials = sig.size * (trainer.trials_per_episode + trainer.cfg.es.pushes)
+    t_start = time.perf_counter()
+    bar = None
+    if progress:
+        bar = tqdm(total=episodes, unit="ep", dynamic_ncols=True)
+    for ep in range(episodes):
+        t0 = time.perf_counter()
+        state, m = trainer.sweep_step(state, hypers, episode_key(seed, ep))
+        m = jax.tree.map(np.asarray, jax.device_get(m))
+        dt = time.perf_counter() - t0
+        for k in range(sig.size):
+            rows[k].append(dict(episode=ep, **{f: float(v[k]) for f, v in m._asdict().items()},
+                                trials_per_s=n_trials / dt,
+                                wall_s=time.perf_counter() - t_start))
+        if bar is not None:
+            bar.update(1)
+    if bar is not None:
+        bar.close()
+    return SweepResult(hypers, state, rows, time.perf_counter() - t_start)
+
+
+def sweep_tables(trainer: Trainer, result: SweepResult) -> policy.TableParams:
+    """The K learned tables of a sweep, stacked (leading axis K)."""
+    return jax.vmap(trainer.table)(result.state)
+
+
+def held_entries(cfg: Config, start: policy.TableParams) -> np.ndarray:
+    """(table shape) bool: the entries the optimiser leaves at their start. Those of the
+    controllers left out of es.learn, of the cells whose walk state is left out of
+    es.learn_ws, and with es.hold_off the inputs the start leaves off (saturation 0); a
+    held entry's four numbers (deadband, gain, punch, saturation) are all held."""
+    e = cfg.es
+    held = np.zeros(policy.shape(cfg.table), bool)
+    for i, c in enumerate(policy.CONTROLLERS):
+        if c not in e.learn:
+            held[..., i, :, :] = True
+    for i, w in enumerate(config_lib.WS_NAMES):
+        if w not in e.learn_ws:       # cells are (imu, gyro, foot, ws, ps_hip, ps_step)
+            held[:, :, :, i] = True
+    if e.hold_off:
+        held |= np.asarray(start.saturation) == 0
+    return held
+
+
+def region_grid(cfg: Config, env: PushRecoveryEnv) -> trial.Grid:
+    """The final evaluation's grid: standing, or `train.region_phases` phases of a step."""
+    t = cfg.train
+    return trial.Grid.for_env(env, t.region_directions, t.region_max_ns, t.region_magnitudes,
+                              t.region_phases)
+
+
+def finish(run: RunResult, out: str | os.PathLike, seed: int, figure: bool = True) -> dict:
+    """Export the table, compare regions (none / default / learned), write summary.json."""
+    out = Path(out)
+    trainer, cfg = run.trainer, run.cfg
+    learned = run.learned
+    export.save(out / "params.npz", cfg, trainer.env.robot, learned)
+    tables = {"none": policy.zeros(cfg.table), "default": policy.default_table(cfg.table)}
+    start = {"default": "default", "zeros": "none"}.get(cfg.train.init, "start")
+    if start == "start":                       # an export's table: scored as well
+        tables["start"] = start_table(cfg)
+    tables["learned"] = learned
+    grid = region_grid(cfg, trainer.env)
+    batch = jax.tree.map(lambda *x: jnp.stack(x), *tables.values())
+    t0 = time.perf_counter()
+    # Through the episodes' own trial program (on the whole mesh): no compile of its own.
+    regions = dict(zip(tables, trial.stability_region(trainer.env, batch, grid,
+                                                      trainer.evaluate)))
+    region_s = time.perf_counter() - t0
+    rows = run.rows
+    grid_fitness = {k: float(np.mean(r.fitness)) for k, r in regions.items()}
+    summary = {
+        "episodes": len(rows),
+        "trials_per_episode": trainer.trials_per_episode,
+        # The starting and the learned table on one fixed set of pushes (the region grid):
+        # episode fitness is measured on each episode's own random pushes, too noisy to
+        # compare first with last.
+        "fitness_first": round(grid_fitness[start], 4),
+        "fitness_last": round(grid_fitness["learned"], 4),
+        "fitness_grid": {k: round(v, 4) for k, v in grid_fitness.items()},
+        "episode_fitness_first": rows[0]["fitness"] if rows else None,
+        "episode_fitness_last": rows[-1]["fitness"] if rows else None,
+        "episode_fall_rate_first": rows[0]["fall_rate"] if rows else None,
+        "episode_fall_rate_last": rows[-1]["fall_rate"] if rows else None,
+        "wall_s": round(run.wall_s, 2),
+        "first_episode_s": round(run.compile_s, 2),
+        "region_s": round(region_s, 2),
+        "devices": int(trainer.mesh.devices.size),
+        "backend": jax.default_backend(),
+        "device_kind": jax.devices()[0].device_kind,
+        "seed": seed,
+        "walk": cfg.env.walk,
+        **region_summary(regions, grid),
+        "params": str(out / "params.npz"),
+    }
+    if run.best is not None:
+        b = run.best
+        last = [r["validation_fitness"] for r in rows if r.get("validation_fitness") is not None]
+        summary["validation"] = {
+            "pushes": trainer.validation_size,
+            "fitness_start": round(float(b.start), 4),
+            "fitness_best": round(float(b.fitness), 4),
+            "best_episode": int(b.episode),
+            "fitness_last": round(float(last[-1]), 4) if last else None,
+        }
+    return write_summary(out, summary, regions if figure else None,
+                         f"Stability region ({cfg.env.walk}), {len(rows)} episodes")
+
+
+def region_summary(regions: dict, grid: trial.Grid) -> dict:
+    """summary.json's region keys for named `trial.Region`s on `grid` (phase mean area,
+    per-phase areas, the worst phase's largest impulse per direction)."""
+    return {
+        "area_ns2": {k: round(float(np.mean(r.area_ns2)), 4) for k, r in regions.items()},
+        "area_ns2_by_phase": {k: [round(float(a), 4) for a in r.area_ns2]
+                              for k, r in regions.items()},
+        "region_phases": list(grid.phases),
+        "directions_deg": list(grid.directions_deg),
+        "max_impulse_ns": {k: np.round(r.max_impulse_ns.min(axis=0), 3).tolist()
+                           for k, r in regions.items()},
+    }
+
+
+def write_summary(out: Path, summary: dict, regions: dict | None, title: str) -> dict:
+    """Draw `regions` (unless None) to out/stability_region.png and write summary.json
+    atomically; returns the summary (with "figure" when drawn)."""
+    if regions is not None:
+        evaluate.plot_regions(regions, out / "stability_region.png", title=title)
+        summary["figure"] = str(out / "stability_region.png")
+    tmp = out / ".summary.json.tmp"
+    tmp.write_text(json.dumps(summary, indent=2))
+    os.replace(tmp, out / "summary.json")
+    return summary
+
