@@ -1,5 +1,9 @@
 """Shared fixtures: one robot, one compiled MJX rollout per session, JAX's persistent cache."""
 
+# isort: off
+import pushrec_jax  # noqa: F401  (first: it guards XLA's CPU thread pool before JAX starts)
+# isort: on
+
 import contextlib
 import importlib.util
 from pathlib import Path
@@ -7,7 +11,6 @@ from pathlib import Path
 import jax
 import pytest
 
-import pushrec_jax  # noqa: F401  (first: it guards XLA's CPU thread pool before JAX starts)
 from pushrec_jax.jaxsetup import enable_compilation_cache
 from pushrec_jax.sim import robot as robot_lib
 

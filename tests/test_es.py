@@ -1,13 +1,16 @@
 """Evolution strategies (es.py): toy problems, bounds, NaN safety, traced hyperparameters,
 Kohl-Stone's group rule by hand, bad input."""
 
+# isort: off
+import pushrec_jax  # noqa: F401  (first: it sets an XLA flag before JAX starts)
+# isort: on
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 from jax.flatten_util import ravel_pytree
 
-import pushrec_jax  # noqa: F401  (first: it sets an XLA flag before JAX starts)
 from pushrec_jax.config import TABLE_PRESETS
 from pushrec_jax.control import policy
 from pushrec_jax.learn import es
