@@ -9,7 +9,7 @@ export PYTHONUNBUFFERED := 1
 # XLA CPU: the multithreaded Eigen pool can wedge on large vmapped programs (jaxsetup.py).
 export XLA_FLAGS ?= --xla_cpu_multi_thread_eigen=false
 
-.PHONY: install train test clean
+.PHONY: install train test test-fast clean
 
 install: $(STAMP)
 
@@ -22,7 +22,7 @@ $(STAMP): pyproject.toml
 # The main job at a laptop-sized default: the `quick` preset (runs/quick/: metrics,
 # checkpoint, params.npz, stability_region.png, summary.json).
 # Two CPU devices: the trainer splits each episode's trials over both cores (one XLA
-# process runs on one core here). 6 min instead of 11 on the 2-core CPU (session 28). Only
+# process runs on one core here): 6 min instead of 11 on the 2-core CPU. Only
 # the host platform gets them: on a GPU machine the run is the GPU's, as before.
 train: export XLA_FLAGS := $(XLA_FLAGS) --xla_force_host_platform_device_count=2
 train: $(STAMP)
@@ -33,6 +33,11 @@ train: $(STAMP)
 # time per worker, in that order (--no-loadscope-reorder).
 test: $(STAMP)
 	$(PY) -m pytest -q -n 2 --dist loadgroup --no-loadscope-reorder --durations=25 tests
+
+# The unit tier (pytest marker `unit`: no training, at most a few MJX compiles), for your own
+# loop: under 3 minutes on a 2-core CPU. `make test` runs it too, with the `slow` tier.
+test-fast: $(STAMP)
+	$(PY) -m pytest -q -n 2 --dist loadgroup -m unit --durations=10 tests
 
 clean:
 	rm -rf $(VENV) .cache

@@ -1,4 +1,5 @@
-"""Shared fixtures: one robot, one compiled MJX rollout per session, JAX's persistent cache."""
+"""Shared fixtures: one robot, one compiled MJX rollout per test run, JAX's persistent cache;
+the test tiers (`unit` unless `slow`) and the order of the work units over two workers."""
 
 # isort: off
 import pushrec_jax  # noqa: F401  (first: it guards XLA's CPU thread pool before JAX starts)
@@ -76,7 +77,7 @@ def mjx_chunk(robot):
     (data, impulse_ns (2,), push_step) -> (data, (qpos, torso xpos, torso xmat, sole xpos)),
     the impulse delivered at step `push_step` of the chunk (-1: none). Shared by every MJX
     test that stands or pushes (their xdist group "mjx_chunk" keeps them on one worker),
-    so MJX compiles once per session.
+    so MJX compiles once per test run.
     """
     import jax.numpy as jnp
 
@@ -124,7 +125,7 @@ def walk_batch(robot, walk_cfg):
     """One compiled MJX closed-loop walk, vmapped over per-world commands and inputs.
 
     (params, commands (B, T), inputs (B, T)) -> Trace (B, T, ...). Compiled once per
-    batch size; every walk test in the session shares it.
+    batch size; every walk test of the run shares it.
     """
     from pushrec_jax.control import rollout
 
@@ -133,10 +134,9 @@ def walk_batch(robot, walk_cfg):
 
 # Longest first over the two workers of `make test` (pytest-xdist `--dist loadgroup`, one
 # work unit at a time: an `xdist_group` or else one test), so that no long unit starts
-# last while the other worker has nothing left. The seconds are each unit's in session 28's
-# fresh-clone check (`--durations`, summed over a group; the two groups with notebooks,
-# session 34's sums before they were grouped); a unit not named here costs
-# seconds and keeps its place in collection order, after these. The Makefile passes
+# last while the other worker has nothing left. The seconds are each unit's in a fresh-clone
+# run (`--durations`, summed over a group); a unit not named here costs seconds and keeps
+# its place in collection order, after these. The Makefile passes
 # `--no-loadscope-reorder`: by default xdist puts the groups with the most tests first.
 UNIT_SECONDS = {
     "test_ppo": 540,
@@ -164,6 +164,10 @@ def work_unit(item) -> str:
 
 
 def pytest_collection_modifyitems(config, items):
+    # One tier per test: `slow` where the test or its module says so, else `unit`.
+    for item in items:
+        if item.get_closest_marker("slow") is None:
+            item.add_marker(pytest.mark.unit)
     # On the whole suite, a name here that matches no unit is a renamed or removed test:
     # say so, rather than let the order go stale.
     whole = (not config.option.keyword and not config.option.markexpr
