@@ -196,7 +196,7 @@ class RecoveryConfig:
     level_swing: bool = True           # step: level the swing foot with θ_IMU (Sec. II.C)
     # step: a capture step under way takes up an axis (sagittal, lateral) its latched
     # x_capture left at 0 once the table asks for it, re-aiming the foot in the air: a push's
-    # direction shows in θ_gyro a few ticks apart (docs/RECOVERY.md, session 8).
+    # direction shows in θ_gyro a few ticks apart (docs/RECOVERY.md).
     step_add_axis: bool = True
     # A continuous policy (the MLP) never outputs an exact 0, and any nonzero θ_target or
     # x_capture fires its strategy. Below this share of the normalised action the two are 0
@@ -383,6 +383,55 @@ class TrainConfig:
 
 
 @dataclasses.dataclass(frozen=True)
+class PPOConfig:
+    """Brax PPO on the push env (ppo.py, `experiments/train_ppo.py`): `ppo.train`'s
+    arguments, the policy's hidden layers and its initial exploration noise."""
+
+    num_timesteps: int = 40_960        # env steps of the whole run (a restore included)
+    num_envs: int = 32
+    batch_size: int = 32
+    num_minibatches: int = 4
+    unroll_length: int = 10
+    num_updates_per_batch: int = 4
+    num_evals: int = 4                 # evaluations of the deterministic policy, the first
+                                       # at step 0: metrics rows, snapshots, saved params
+    num_eval_envs: int = 32
+    learning_rate: float = 3e-4
+    entropy_cost: float = 1e-3
+    discounting: float = 0.97
+    reward_scaling: float = 0.01
+    hidden: tuple[int, ...] = (32, 32)  # the policy MLP's hidden layers (the value's: 64, 64)
+    seed: int = 0
+    init_std: float = 0.1              # exploration noise (pre-tanh) at the start
+
+    def validate(self) -> None:
+        for n in ("num_timesteps", "num_envs", "batch_size", "num_minibatches",
+                  "unroll_length", "num_updates_per_batch", "num_evals", "num_eval_envs"):
+            v = getattr(self, n)
+            if not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):
+                raise ConfigError(f"ppo.{n} must be >= 1, got {v!r}")
+        if (self.batch_size * self.num_minibatches) % self.num_envs:
+            raise ConfigError(f"ppo.batch_size x ppo.num_minibatches ({self.batch_size} x "
+                              f"{self.num_minibatches}) must be a multiple of ppo.num_envs "
+                              f"({self.num_envs})")
+        for n in ("learning_rate", "reward_scaling", "init_std"):
+            v = getattr(self, n)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ConfigError(f"ppo.{n} must be > 0, got {v!r}")
+        if not (isinstance(self.entropy_cost, (int, float)) and math.isfinite(self.entropy_cost)):
+            raise ConfigError(f"ppo.entropy_cost must be a finite number, got "
+                              f"{self.entropy_cost!r}")
+        if not (isinstance(self.discounting, (int, float)) and 0 < self.discounting <= 1):
+            raise ConfigError(f"ppo.discounting must be in (0, 1], got {self.discounting!r}")
+        if not self.hidden or any(not (isinstance(h, int) and not isinstance(h, bool) and h >= 1)
+                                  for h in self.hidden):
+            raise ConfigError(f"ppo.hidden must be a non-empty list of positive integers, got "
+                              f"{list(self.hidden)!r}")
+        if not (isinstance(self.seed, int) and not isinstance(self.seed, bool)):
+            raise ConfigError(f"ppo.seed must be an integer, got {self.seed!r}")
+
+
+@dataclasses.dataclass(frozen=True)
 class Config:
     """The whole configuration of a run."""
 
@@ -396,6 +445,7 @@ class Config:
     randomize: RandomizeConfig = RandomizeConfig()
     es: ESConfig = ESConfig()
     train: TrainConfig = TrainConfig()
+    ppo: PPOConfig = PPOConfig()
 
     def validate(self) -> "Config":
         for f in dataclasses.fields(self):
@@ -461,7 +511,14 @@ def _coerce(text: str, typ, key: str):
         try:
             return int(text)
         except ValueError:
-            raise ConfigError(f"{key}: expected an integer, got {text!r}") from None
+            pass
+        try:                  # a whole number written as a float: 4.1e7, 1000.0
+            v = float(text)
+        except ValueError:
+            v = math.nan
+        if math.isfinite(v) and v == int(v):
+            return int(v)
+        raise ConfigError(f"{key}: expected an integer, got {text!r}")
     if typ is float:
         try:
             return float(text)
@@ -512,7 +569,9 @@ def to_json(cfg) -> str:
 
 
 def from_dict(cls, data: dict[str, Any]):
-    """Build dataclass `cls` from a dict like `to_dict`'s (unknown keys are an error)."""
+    """Build dataclass `cls` from a dict like `to_dict`'s (unknown keys are an error; a
+    missing field or section takes its default, so a config written before a section
+    existed, e.g. an export's without `ppo`, still loads)."""
     hints = typing.get_type_hints(cls)
     names = {f.name for f in dataclasses.fields(cls)}
     unknown = set(data) - names

@@ -62,3 +62,41 @@ def test_cpu_thread_pool_guard_keeps_a_user_setting(monkeypatch):
     monkeypatch.setenv("XLA_FLAGS", "--foo")
     jaxsetup.guard_cpu_thread_pool()
     assert os.environ["XLA_FLAGS"] == "--foo " + jaxsetup.EIGEN_FLAG
+
+
+@pytest.mark.parametrize("assignment, words", [
+    ("ppo.num_envs=3", "must be a multiple of ppo.num_envs"),
+    ("ppo.num_evals=0", "ppo.num_evals must be >= 1"),
+    ("ppo.hidden=[]", "ppo.hidden must be a non-empty list"),
+    ("ppo.init_std=0", "ppo.init_std must be > 0"),
+    ("ppo.discounting=1.5", "ppo.discounting must be in (0, 1]"),
+    ("ppo.num_timesteps=1.5", "ppo.num_timesteps: expected an integer"),
+])
+def test_ppo_section_is_validated_naming_the_field(assignment, words):
+    with pytest.raises(ConfigError) as err:
+        config_lib.apply_overrides(Config(), [assignment]).validate()
+    assert words in str(err.value) and "\n" not in str(err.value)
+
+
+def test_whole_numbers_written_as_floats_set_integer_fields():
+    cfg = config_lib.apply_overrides(Config(), ["ppo.num_timesteps=4.104e7",
+                                                "ppo.hidden=[64,64]"]).validate()
+    assert cfg.ppo.num_timesteps == 41_040_000 and cfg.ppo.hidden == (64, 64)
+
+
+def test_a_config_without_a_section_loads_with_its_defaults():
+    """A config JSON written before a section existed (the shipped exports' have no `ppo`)
+    loads, the missing section at its defaults."""
+    import json
+    from pathlib import Path
+
+    from pushrec_jax.deploy import export
+
+    d = json.loads(config_lib.to_json(config_lib.apply_overrides(Config(), ["sim.dt_s=0.004"])))
+    del d["ppo"]
+    cfg = config_lib.from_dict(Config, d).validate()
+    assert cfg.ppo == config_lib.PPOConfig() and cfg.sim.dt_s == 0.004
+    tables = Path(__file__).resolve().parent.parent / "assets" / "tables"
+    for path in sorted(tables.glob("*.npz")):
+        ex = export.load(path)
+        assert config_lib.from_dict(Config, ex.config).validate().ppo == config_lib.PPOConfig()
