@@ -45,8 +45,8 @@ def same_run(config_a: str, config_b: str) -> bool:
     """Whether two configs (JSON) describe one run: equal but for `train.episodes`, which
     only says where the loop stops (episode keys, the optimiser and its hyper-parameters do
     not depend on it), so a finished run resumed with more episodes goes on. Both are read
-    as this code reads a config, so a field added since a checkpoint was written counts at
-    its default (which is what the older code did)."""
+    as this code reads a config, so a field or section a checkpoint's config lacks counts
+    at its default."""
 
     def key(text):
         d = json.loads(text)
