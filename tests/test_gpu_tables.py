@@ -1,7 +1,8 @@
-"""experiments/gpu_tables.sh, the one device call that takes the `gpu` tables on: which
-runs it starts, in which order and with which flags, that it goes on from the repo's kept
-run states, finishes a run its time cut short, and keeps the states for the next call.
-Run here with stand-ins for python3 and nvidia-smi that record their arguments."""
+"""experiments/gpu_tables.sh, the recipe of the `gpu` runs behind assets/tables/: the runs it
+starts, in the order named and with their flags, that it finishes a run its time cut short
+inside the call, goes on only from a run folder the call carries (never from the
+repository), and refuses an unknown run before it installs anything. Run here with
+stand-ins for python3 and nvidia-smi that record their arguments."""
 
 import os
 import subprocess
@@ -17,18 +18,18 @@ SCRIPT = Path(__file__).resolve().parent.parent / "experiments" / "gpu_tables.sh
 # `python3 -c CODE DIR` is finish_due: the episode a finish is due at, from DIR/need.
 FAKE_PYTHON = """#!/bin/bash
 case "$1" in
-  -m) exit 0;;
+  -m) echo pip >> "$CALLS.pip"; exit 0;;
   -c) [ -n "${3:-}" ] && cat "$3/need" 2>/dev/null; exit 0;;
 esac
 out=$(echo "$@" | sed -n 's/.*--out \\([^ ]*\\).*/\\1/p')
-mkdir -p "$out"; echo "$@" >> "$out/args"; echo "$out" >> "$CALLS"
+mkdir -p "$out"; printf '%s\\n' "$@" | paste -sd'\\t' >> "$out/args"; echo "$out" >> "$CALLS"
 touch "$out/checkpoint.npz"
 if [ -f "$out/cut" ]; then rm "$out/cut"; echo 75 > "$out/need"
 else echo '{}' > "$out/summary.json"; rm -f "$out/need"; fi
 """
 
 
-def _run(tmp_path, t, **extra):
+def _run(tmp_path, t, *runs, rc=0):
     bin_ = tmp_path / "bin"
     bin_.mkdir(exist_ok=True)
     for name, text in (("python3", FAKE_PYTHON), ("nvidia-smi", "#!/bin/bash\necho 0 %\n")):
@@ -37,129 +38,93 @@ def _run(tmp_path, t, **extra):
     out = tmp_path / f"out_{t}"
     out.mkdir()
     env = dict(os.environ, PATH=f"{bin_}:{os.environ['PATH']}", OUT=str(out), T=str(t),
-               CALLS=str(tmp_path / "calls"), **extra)
-    res = subprocess.run(["bash", str(SCRIPT)], cwd=tmp_path, env=env, capture_output=True,
-                         text=True, timeout=60)
-    assert res.returncode == 0, res.stderr
-    return out, res.stdout
+               CALLS=str(tmp_path / "calls"))
+    res = subprocess.run(["bash", str(SCRIPT), *runs], cwd=tmp_path, env=env,
+                         capture_output=True, text=True, timeout=60)
+    assert res.returncode == rc, res.stderr
+    return out, res.stdout, res.stderr
 
 
 def _calls(tmp_path, run):
     """Each train_es.py call of a run folder, as its argument list."""
-    return [line.split() for line in
-            (tmp_path / "runs" / run / "args").read_text().splitlines()]
+    return [line.split("\t") for line in
+            (tmp_path / "runs" / f"gpu_{run}" / "args").read_text().splitlines()]
 
 
-def test_a_full_call_takes_the_walking_run_on_then_the_standing_one(tmp_path):
-    out, _ = _run(tmp_path, 570)
+def _arg(call, flag):
+    return call[call.index(flag) + 1]
+
+
+def test_the_named_runs_go_in_order_with_their_flags(tmp_path):
+    out, _, _ = _run(tmp_path, 570, "standing", "walking_tune", "stop_tune")
     assert sorted(p.name for p in out.iterdir()) == [
-        "gpu_forward.log", "gpu_forward_s1.log", "gpu_stand_base.log", "progress.log",
-        "runs.tgz"]
+        "progress.log", "runs.tgz", "standing.log", "stop_tune.log", "walking_tune.log"]
     assert (tmp_path / "calls").read_text().split() == [
-        "runs/gpu_forward", "runs/gpu_stand_base", "runs/gpu_forward_s1"]
-    [fwd], [base] = _calls(tmp_path, "gpu_forward"), _calls(tmp_path, "gpu_stand_base")
-    [seed1] = _calls(tmp_path, "gpu_forward_s1")
-    assert "env.walk=forward" in seed1 and seed1[seed1.index("--seed") + 1] == "1"
-    assert "--seed" not in fwd + base
-    assert fwd[:3] == ["experiments/train_es.py", "--preset", "gpu"]
-    assert "env.walk=forward" in fwd and fwd[fwd.index("--episodes") + 1] == "300"
-    assert "--set" not in base and base[base.index("--episodes") + 1] == "100"
-    assert "--resume" not in fwd + base
-    # The states for the next call, in the repo's layout and in the tarball.
-    for run in ("gpu_forward", "gpu_stand_base"):
-        kept = tmp_path / "experiments" / "gpu_runs" / run
-        assert (kept / "checkpoint.npz").is_file() and (kept / "summary.json").is_file()
+        "runs/gpu_standing", "runs/gpu_walking_tune", "runs/gpu_stop_tune"]
+    [stand], [tune], [stop] = (_calls(tmp_path, r) for r in
+                               ("standing", "walking_tune", "stop_tune"))
+    for call, episodes in ((stand, "80"), (tune, "200"), (stop, "75")):
+        assert call[:3] == ["experiments/train_es.py", "--preset", "gpu"]
+        assert _arg(call, "--episodes") == episodes and "--resume" not in call
+        assert "train.checkpoint_every=5" in call
+    assert "env.walk=forward" not in stand + stop and "env.walk=forward" in tune
+    for flag in ("train.init=assets/tables/walking_and_standing.npz", "es.sigma=0.1",
+                 "es.learning_rate=0.02"):
+        assert flag in tune
+    for flag in ("train.init=assets/tables/robot_previous.npz", 'es.learn_ws=["STOP"]',
+                 "es.sigma=0.1", "es.learning_rate=0.02"):
+        assert flag in stop
     with tarfile.open(out / "runs.tgz") as tar:
         names = tar.getnames()
-    assert "experiments/gpu_runs/gpu_forward/checkpoint.npz" in names
-    assert "runs/gpu_stand_base/summary.json" in names
+    assert "runs/gpu_stop_tune/summary.json" in names
+    assert not (tmp_path / "experiments").exists()     # nothing kept in the repository
 
 
-def test_a_kept_state_is_resumed_and_a_run_cut_short_is_finished_where_it_stopped(tmp_path):
-    kept = tmp_path / "experiments" / "gpu_runs" / "gpu_forward"
-    kept.mkdir(parents=True)
-    for name in ("checkpoint.npz", "config.json", "cut"):
-        (kept / name).write_bytes(b"")
-    _, stdout = _run(tmp_path, 570)
-    first, finish = _calls(tmp_path, "gpu_forward")
-    assert "--resume" in first and first[first.index("--episodes") + 1] == "300"
-    assert "--resume" in finish and finish[finish.index("--episodes") + 1] == "75"
+def test_the_long_runs_take_the_walking_tunes_flags_to_their_episodes(tmp_path):
+    _run(tmp_path, 570, "walking", "walking_long")
+    [walk], [long] = _calls(tmp_path, "walking"), _calls(tmp_path, "walking_long")
+    assert _arg(walk, "--episodes") == "300" and "env.walk=forward" in walk
+    assert not any(a.startswith("train.init") for a in walk)
+    assert _arg(long, "--episodes") == "600"
+    assert "train.init=assets/tables/walking_and_standing.npz" in long
+
+
+def test_a_run_cut_short_is_finished_inside_the_call_where_it_stopped(tmp_path):
+    run = tmp_path / "runs" / "gpu_walking"
+    run.mkdir(parents=True)
+    (run / "cut").write_bytes(b"")
+    _, stdout, _ = _run(tmp_path, 570, "walking")
+    first, finish = _calls(tmp_path, "walking")
+    assert "--resume" not in first and _arg(first, "--episodes") == "300"
+    assert "--resume" in finish and _arg(finish, "--episodes") == "75"
     assert "env.walk=forward" in finish          # the same run's flags
-    assert "gpu_forward: finished at episode 75" in stdout
-    assert (kept / "summary.json").is_file()     # the finished state is kept
-    [base] = _calls(tmp_path, "gpu_stand_base")  # no kept state: a fresh run
-    assert "--resume" not in base
+    assert "walking: finished at episode 75 of 300" in stdout
+
+
+def test_a_carried_run_folder_goes_on_and_a_finished_one_is_not_started(tmp_path):
+    run = tmp_path / "runs" / "gpu_walking_long"
+    run.mkdir(parents=True)
+    (run / "checkpoint.npz").write_bytes(b"")
+    (run / "summary.json").write_text('{\n  "episodes": 320,\n  "trials_per_episode": 4096\n}')
+    _run(tmp_path, 570, "walking_long")
+    [call] = _calls(tmp_path, "walking_long")
+    assert "--resume" in call and _arg(call, "--episodes") == "600"
+    (run / "summary.json").write_text('{"episodes": 600}')
+    _, stdout, _ = _run(tmp_path, 571, "walking_long")
+    assert "walking_long: finished at episode 600 before this call, not started" in stdout
+    assert len(_calls(tmp_path, "walking_long")) == 1
 
 
 def test_a_call_too_short_for_a_run_starts_none(tmp_path):
-    out, stdout = _run(tmp_path, 150)
-    assert "gpu_forward: " in stdout and "not started" in stdout
+    out, stdout, _ = _run(tmp_path, 150, "standing")
+    assert "standing: " in stdout and "not started" in stdout
     assert not (tmp_path / "calls").exists()
     assert (out / "runs.tgz").is_file()
 
 
-def test_a_run_finished_at_its_episodes_is_not_started_again(tmp_path):
-    kept = tmp_path / "experiments" / "gpu_runs" / "gpu_forward"
-    kept.mkdir(parents=True)
-    (kept / "checkpoint.npz").write_bytes(b"")
-    (kept / "summary.json").write_text('{\n  "episodes": 300,\n  "trials_per_episode": 4096\n}')
-    _, stdout = _run(tmp_path, 570)
-    assert "gpu_forward: finished at episode 300 before this call, not started" in stdout
-    assert (tmp_path / "calls").read_text().split() == ["runs/gpu_stand_base",
-                                                        "runs/gpu_forward_s1"]
-    # Finished short of its episodes (the folder the first call copied), it is taken on.
-    (tmp_path / "runs" / "gpu_forward" / "summary.json").write_text(
-        '{\n  "episodes": 250,\n  "trials_per_episode": 4096\n}')
-    _run(tmp_path, 571)
-    assert "runs/gpu_forward" in (tmp_path / "calls").read_text().split()
-
-
-def test_a_finished_walking_run_goes_on_to_forward_episodes(tmp_path):
-    kept = tmp_path / "experiments" / "gpu_runs" / "gpu_forward"
-    kept.mkdir(parents=True)
-    for name in ("checkpoint.npz", "config.json"):
-        (kept / name).write_bytes(b"")
-    (kept / "summary.json").write_text('{\n  "episodes": 300,\n  "trials_per_episode": 4096\n}')
-    _run(tmp_path, 570, FORWARD_EPISODES="500")
-    [fwd] = _calls(tmp_path, "gpu_forward")
-    assert "--resume" in fwd and fwd[fwd.index("--episodes") + 1] == "500"
-    # Finished past the target (cut at 360 on the way to 500): not started at 300.
-    (tmp_path / "runs" / "gpu_forward" / "summary.json").write_text('{"episodes": 360}')
-    _, stdout = _run(tmp_path, 571)
-    assert "gpu_forward: finished at episode 360 before this call, not started" in stdout
-    assert len(_calls(tmp_path, "gpu_forward")) == 1
-
-
-def test_the_fine_tune_runs_only_when_asked_and_starts_from_the_merged_table(tmp_path):
-    _, stdout = _run(tmp_path, 570)
-    assert "gpu_forward_tune: not asked for (0 episodes)" in stdout
-    assert not (tmp_path / "runs" / "gpu_forward_tune").exists()
-    _, stdout = _run(tmp_path, 571, TUNE_EPISODES="100", STAND_EPISODES="0",
-                     SEED1_EPISODES="0")
-    [tune] = _calls(tmp_path, "gpu_forward_tune")
-    assert tune[tune.index("--episodes") + 1] == "100" and "--resume" not in tune
-    for flag in ("env.walk=forward", "train.init=assets/tables/merged.npz", "es.sigma=0.1",
-                 "es.learning_rate=0.02"):
-        assert flag in tune
-    assert "gpu_stand_base: not asked for" in stdout and "gpu_forward_s1: not asked for" in stdout
-    assert (tmp_path / "experiments" / "gpu_runs" / "gpu_forward_tune" / "summary.json").is_file()
-
-
-@pytest.mark.parametrize("run, episodes, start", [
-    ("gpu_stand_tune", "STAND_TUNE_EPISODES", "merged_tune.npz"),
-    ("gpu_stand_long", "STAND_LONG_EPISODES", "merged_tune_long.npz")])
-def test_a_standing_tune_runs_only_when_asked_and_learns_only_the_stop_cells(
-        tmp_path, run, episodes, start):
-    _, stdout = _run(tmp_path, 570)
-    assert f"{run}: not asked for (0 episodes)" in stdout
-    assert not (tmp_path / "runs" / run).exists()
-    _, stdout = _run(tmp_path, 571, STAND_EPISODES="0", SEED1_EPISODES="0",
-                     **{episodes: "150"})
-    [tune] = _calls(tmp_path, run)
-    assert tune[tune.index("--episodes") + 1] == "150" and "--resume" not in tune
-    for flag in (f"train.init=assets/tables/{start}", 'es.learn_ws=["STOP"]',
-                 "es.sigma=0.1", "es.learning_rate=0.02"):
-        assert flag in tune
-    assert "env.walk=forward" not in tune               # standing pushes
-    assert (tmp_path / "calls").read_text().split()[-1] == f"runs/{run}"   # after walking
-    assert (tmp_path / "experiments" / "gpu_runs" / run / "summary.json").is_file()
+@pytest.mark.parametrize("runs, says", [((), "name the runs"),
+                                        (("standing", "gpu_forward"), "no run gpu_forward")])
+def test_no_run_or_an_unknown_one_exits_2_before_installing(tmp_path, runs, says):
+    _, _, stderr = _run(tmp_path, 570, *runs, rc=2)
+    assert says in stderr and len(stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "calls.pip").exists() and not (tmp_path / "calls").exists()
