@@ -25,7 +25,7 @@ import sys
 
 def parse(argv):
     from pushrec_jax.config import ConfigError
-    from pushrec_jax.learn import train
+    from pushrec_jax.learn import runs, train
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--preset", default="quick", help=f"one of {', '.join(train.PRESETS)}")
@@ -47,7 +47,7 @@ def parse(argv):
         if args.episodes is not None:
             sets.append(f"train.episodes={args.episodes}")
         cfg = train.preset_config(args.preset, sets)
-        out = train.check_out_dir(args.out or f"runs/{args.preset}")
+        out = runs.check_out_dir(args.out or f"runs/{args.preset}")
     except ConfigError as err:
         p.exit(2, f"train_es: {err}\n")
     return args, cfg, out
@@ -57,7 +57,7 @@ def main(argv=None) -> int:
     args, cfg, out = parse(sys.argv[1:] if argv is None else argv)
     from pushrec_jax.config import ConfigError
     from pushrec_jax.jaxsetup import enable_compilation_cache
-    from pushrec_jax.learn import checkpoint, train
+    from pushrec_jax.learn import checkpoint, runs, train
 
     enable_compilation_cache()
     if args.distributed:
@@ -65,7 +65,7 @@ def main(argv=None) -> int:
 
         jax.distributed.initialize()
         if jax.process_index() != 0:    # every host computes; host 0 keeps the run folder
-            out = train.check_out_dir(out / f".process{jax.process_index()}")
+            out = runs.check_out_dir(out / f".process{jax.process_index()}")
             args.no_progress, args.json = True, False
     try:
         run = train.train(cfg, out, seed=args.seed, resume=args.resume,

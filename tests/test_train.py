@@ -363,3 +363,27 @@ def test_a_checkpoint_from_before_a_new_config_field_still_resumes():
     assert checkpoint.same_run(json.dumps(old), config_lib.to_json(cfg))
     changed = train.preset_config("quick", TINY + ["es.visited_only=true"])
     assert not checkpoint.same_run(json.dumps(old), config_lib.to_json(changed))
+
+
+def test_run_folder_metrics_reopen_with_the_rows_kept(tmp_path):
+    """`runs.MetricsLog` rewrites metrics.jsonl / .csv to the rows it is given, then appends;
+    `runs.read_metrics` leaves out a line cut by a kill."""
+    from pushrec_jax.learn import runs
+
+    fields = ("episode", "fitness", "validation_fitness")
+    with runs.MetricsLog(tmp_path, fields) as log:
+        for ep in range(3):
+            log.write(dict(episode=ep, fitness=-0.5 * ep, validation_fitness=None))
+    with open(tmp_path / "metrics.jsonl", "a") as f:
+        f.write('{"episode": 3, "fitn')
+    rows = runs.read_metrics(tmp_path)
+    assert [r["episode"] for r in rows] == [0, 1, 2]
+    with runs.MetricsLog(tmp_path, fields, rows[:2]) as log:
+        log.write(dict(episode=2, fitness=1.0, validation_fitness=0.25))
+    assert runs.read_metrics(tmp_path)[-1] == dict(episode=2, fitness=1.0, validation_fitness=0.25)
+    csv_lines = (tmp_path / "metrics.csv").read_text().splitlines()
+    assert csv_lines == ["episode,fitness,validation_fitness", "0,-0.0,", "1,-0.5,", "2,1.0,0.25"]
+    assert runs.first_last(rows, {"episode_fitness": "fitness"}) == {
+        "episode_fitness_first": -0.0, "episode_fitness_last": -1.0}
+    assert runs.first_last([], {"x": "fitness"}) == {"x_first": None, "x_last": None}
+    assert not list(tmp_path.glob(".*.tmp"))

@@ -19,8 +19,6 @@ Presets (`PRESETS`) are lists of `--set` overrides on the default `Config`:
 
 from __future__ import annotations
 
-import csv
-import json
 import os
 import time
 from pathlib import Path
@@ -36,8 +34,8 @@ from pushrec_jax import config as config_lib
 from pushrec_jax.config import Config, ConfigError, TableSpec
 from pushrec_jax.control import policy
 from pushrec_jax.deploy import export
-from pushrec_jax.eval import evaluate
-from pushrec_jax.learn import checkpoint, es
+from pushrec_jax.learn import checkpoint, es, runs
+from pushrec_jax.learn.runs import check_out_dir, region_grid  # noqa: F401 (the scripts' names)
 from pushrec_jax.task import trial
 from pushrec_jax.task.env import PushRecoveryEnv
 
@@ -46,7 +44,7 @@ PRESETS: dict[str, list[str]] = {
     # optimiser, a few pushes per candidate so the comparison is not one push's luck.
     # Pushed while walking forward at 0.12 m/s, where the hand-tuned start is weakest, and
     # learning the ankle (p_aux: continuous, no threshold to cross) from it: standing, no
-    # variant beat the start at this budget (docs/TRAINING.md, sessions 4-12). Pushes in
+    # variant beat the start at this budget (docs/TRAINING.md). Pushes in
     # 1.0-2.0 N s; the region to 2.0 N s at 0.25 N s (no table survives more walking).
     "quick": ["es.algorithm=kohl_stone", "es.candidates=16", "es.trials=64",
               "es.sigma=0.3", "es.learning_rate=0.5", "es.impulse_min_ns=1.0",
@@ -368,46 +366,6 @@ METRIC_FIELDS = ("episode", "fitness", "fall_rate", "fitness_mean", "fitness_bes
                  "cells_visited")
 
 
-def check_out_dir(out: str | os.PathLike) -> Path:
-    """Create `out` (or find it) and prove it writable; ConfigError otherwise."""
-    out = Path(out)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        probe = out / ".write_test"
-        probe.write_text("ok")
-        probe.unlink()
-    except OSError as err:
-        raise ConfigError(f"--out {out}: cannot write there ({err.strerror or err})") from None
-    return out
-
-
-def _rewrite_metrics(out: Path, rows: list[dict]) -> None:
-    """metrics.jsonl and metrics.csv holding exactly `rows` (atomic replace of each)."""
-    for name, write in (("metrics.jsonl", _write_jsonl), ("metrics.csv", _write_csv)):
-        tmp = out / f".{name}.tmp"
-        with open(tmp, "w", newline="") as f:
-            write(f, rows)
-        os.replace(tmp, out / name)
-
-
-def _write_jsonl(f, rows):
-    for r in rows:
-        f.write(json.dumps(r) + "\n")
-
-
-def _write_csv(f, rows):
-    w = csv.DictWriter(f, fieldnames=METRIC_FIELDS)
-    w.writeheader()
-    w.writerows(rows)
-
-
-def _read_metrics(out: Path) -> list[dict]:
-    p = out / "metrics.jsonl"
-    if not p.is_file():
-        return []
-    return [json.loads(line) for line in p.read_text().splitlines() if line.strip()]
-
-
 class Best(NamedTuple):
     """The best table so far on the validation set (`train.select_best`)."""
 
@@ -447,85 +405,115 @@ def train(cfg: Config, out: str | os.PathLike, seed: int = 0, resume: bool = Fal
     to reuse its compiled `train_step`.
     """
     t_start = time.perf_counter()
-    out = check_out_dir(out)
+    out = runs.check_out_dir(out)
     cfg_json = config_lib.to_json(cfg)
-    ckpt = out / "checkpoint.npz"
-    if resume and ckpt.is_file():
-        reached = checkpoint.check_config(ckpt, cfg_json)     # before anything compiles
+    ckpt = out / CHECKPOINT
+    resume = resume and ckpt.is_file()
+    _check_resume(cfg, cfg_json, ckpt if resume else None, trainer)   # before any compile
+    trainer = trainer or Trainer(cfg, robot)
+    val_pushes = trainer.validation_pushes(seed) if cfg.train.select_best else None
+    state, best, start, rows = _starting_point(trainer, out, ckpt, cfg_json, resume)
+    if rows:     # wall clock counts on from the run's earlier calls
+        t_start -= rows[-1]["wall_s"]
+    t_val0 = time.perf_counter()
+    if val_pushes is not None and best is None:
+        # The start, scored before any episode: the table to beat. (The first call of the
+        # trial program: its compile is counted in `compile_s` with the first episode's.)
+        best = _scored_start(trainer, state, val_pushes)
+    t_val0 = time.perf_counter() - t_val0
+    (out / "config.json").write_text(cfg_json)
+    end = cfg.train.episodes if stop_after is None else min(stop_after, cfg.train.episodes)
+    bar = (tqdm(total=cfg.train.episodes, initial=start, unit="ep", dynamic_ncols=True)
+           if progress else None)
+    compile_s = 0.0
+    n_trials = trainer.trials_per_episode + cfg.es.pushes
+    with runs.MetricsLog(out, METRIC_FIELDS, rows) as log:
+        for ep in range(start, end):
+            t0 = time.perf_counter()
+            state, m = trainer.train_step(state, trainer.hyper, episode_key(seed, ep))
+            m = jax.tree.map(float, jax.device_get(m))
+            dt = time.perf_counter() - t0
+            if ep == start:
+                compile_s = dt + t_val0
+            done = ep + 1
+            keep = done % cfg.train.checkpoint_every == 0 or done == end
+            val = None
+            if keep and val_pushes is not None:
+                val, best = _validated(trainer, state, val_pushes, best, done)
+            row = dict(episode=ep, **m._asdict(), trials_per_s=n_trials / dt,
+                       wall_s=time.perf_counter() - t_start, validation_fitness=val)
+            rows.append(row)
+            log.write(row)
+            if bar is not None:
+                _show(bar, m, n_trials / dt)
+            if on_episode is not None:
+                on_episode(row)
+            if keep:
+                _keep(out, cfg, trainer, state, best, done)
+    if bar is not None:
+        bar.close()
+    return RunResult(trainer, cfg, state, rows, time.perf_counter() - t_start, compile_s, best)
+
+
+CHECKPOINT = "checkpoint.npz"
+
+
+def _check_resume(cfg: Config, cfg_json: str, ckpt: Path | None,
+                  trainer: Trainer | None) -> None:
+    """Refuse, before anything compiles, a checkpoint `ckpt` (None: a fresh run) of another
+    config or past `train.episodes`, and a `trainer` built for another config."""
+    if ckpt is not None:
+        reached = checkpoint.check_config(ckpt, cfg_json)
         if reached > cfg.train.episodes:
             raise ConfigError(f"train.episodes={cfg.train.episodes} is fewer than the "
                               f"{reached} episodes {ckpt} has reached")
     if trainer is not None and not checkpoint.same_run(config_lib.to_json(trainer.cfg),
                                                        cfg_json):
         raise ConfigError("train: the trainer passed in was built for another config")
-    trainer = trainer or Trainer(cfg, robot)
-    state, start = trainer.init(), 0
-    validate = cfg.train.select_best
-    val_pushes = trainer.validation_pushes(seed) if validate else None
-    best = None
-    rows: list[dict] = []
-    if resume and ckpt.is_file():
-        loaded, start = checkpoint.load(ckpt, trainer.checkpoint_template(), cfg_json)
-        state, best = loaded if validate else (loaded, None)
-        state = trainer.place(state)
-        rows = [r for r in _read_metrics(out) if r["episode"] < start]
-        if rows:     # wall clock counts on from the run's earlier calls
-            t_start -= rows[-1]["wall_s"]
-    t_val0 = time.perf_counter()
-    if validate and best is None:
-        # The start, scored before any episode: the table to beat. (The first call of the
-        # trial program: its compile is counted in `compile_s` with the first episode's.)
-        v0 = jnp.float32(trainer.validate(state, val_pushes))
-        best = Best(state.mean, v0, jnp.int32(0), v0)
-    t_val0 = time.perf_counter() - t_val0
-    (out / "config.json").write_text(cfg_json)
-    _rewrite_metrics(out, rows)
-    end = cfg.train.episodes if stop_after is None else min(stop_after, cfg.train.episodes)
-    bar = None
-    if progress:
-        bar = tqdm(total=cfg.train.episodes, initial=start, unit="ep", dynamic_ncols=True)
-    compile_s = 0.0
-    n_trials = trainer.trials_per_episode + cfg.es.pushes
-    with open(out / "metrics.jsonl", "a") as fj, open(out / "metrics.csv", "a", newline="") as fc:
-        writer = csv.DictWriter(fc, fieldnames=METRIC_FIELDS)
-        for ep in range(start, end):
-            t0 = time.perf_counter()
-            new, m = trainer.train_step(state, trainer.hyper, episode_key(seed, ep))
-            m = jax.tree.map(float, jax.device_get(m))
-            dt = time.perf_counter() - t0
-            if ep == start:
-                compile_s = dt + t_val0
-            state = new
-            done = ep + 1
-            keep = done % cfg.train.checkpoint_every == 0 or done == end
-            val = None
-            if keep and validate:
-                val = trainer.validate(state, val_pushes)
-                if val > float(best.fitness):
-                    best = best._replace(mean=state.mean, fitness=jnp.float32(val),
-                                         episode=jnp.int32(done))
-            row = dict(episode=ep, **m._asdict(), trials_per_s=n_trials / dt,
-                       wall_s=time.perf_counter() - t_start, validation_fitness=val)
-            rows.append(row)
-            fj.write(json.dumps(row) + "\n")
-            fj.flush()
-            writer.writerow(row)
-            fc.flush()
-            if bar is not None:
-                bar.set_postfix(fitness=f"{m.fitness:.3f}", falls=f"{m.fall_rate:.0%}",
-                                trials_s=f"{n_trials / dt:.0f}")
-                bar.update(1)
-            if on_episode is not None:
-                on_episode(row)
-            if keep:
-                checkpoint.save(ckpt, (state, best) if validate else state, done, cfg_json)
-                # The table as it stood, exported (stability_region.py --params takes it):
-                # what the region-against-budget curves are drawn from.
-                export.save(out / "snapshots" / f"episode_{done:04d}.npz", cfg,
-                            trainer.env.robot, trainer.table(state))
-    if bar is not None:
-        bar.close()
-    return RunResult(trainer, cfg, state, rows, time.perf_counter() - t_start, compile_s, best)
+
+
+def _starting_point(trainer: Trainer, out: Path, ckpt: Path, cfg_json: str, resume: bool):
+    """(state, best, first episode, metrics rows before it): the fresh start, or with
+    `resume` the checkpoint's state (and best validated table) and the rows it had."""
+    if not resume:
+        return trainer.init(), None, 0, []
+    loaded, start = checkpoint.load(ckpt, trainer.checkpoint_template(), cfg_json)
+    state, best = loaded if trainer.cfg.train.select_best else (loaded, None)
+    rows = [r for r in runs.read_metrics(out) if r["episode"] < start]
+    return trainer.place(state), best, start, rows
+
+
+def _scored_start(trainer: Trainer, state: es.ESState, pushes: trial.Pushes) -> Best:
+    """The start's validation fitness: the table to beat."""
+    v0 = jnp.float32(trainer.validate(state, pushes))
+    return Best(state.mean, v0, jnp.int32(0), v0)
+
+
+def _show(bar, m: EpisodeMetrics, trials_per_s: float) -> None:
+    bar.set_postfix(fitness=f"{m.fitness:.3f}", falls=f"{m.fall_rate:.0%}",
+                    trials_s=f"{trials_per_s:.0f}")
+    bar.update(1)
+
+
+def _validated(trainer: Trainer, state: es.ESState, pushes: trial.Pushes, best: Best,
+               done: int) -> tuple[float, Best]:
+    """(the current table's validation fitness, the best table so far with it)."""
+    val = trainer.validate(state, pushes)
+    if val > float(best.fitness):
+        best = best._replace(mean=state.mean, fitness=jnp.float32(val),
+                             episode=jnp.int32(done))
+    return val, best
+
+
+def _keep(out: Path, cfg: Config, trainer: Trainer, state: es.ESState, best: Best | None,
+          done: int) -> None:
+    """The checkpoint after `done` episodes, and the table as it stood, exported
+    (stability_region.py --params takes it): what the region-against-budget curves are
+    drawn from."""
+    checkpoint.save(out / CHECKPOINT, (state, best) if best is not None else state, done,
+                    config_lib.to_json(cfg))
+    export.save(runs.snapshot_path(out, episode=done), cfg, trainer.env.robot,
+                trainer.table(state))
 
 
 class SweepResult(NamedTuple):
@@ -601,93 +589,51 @@ def held_entries(cfg: Config, start: policy.TableParams) -> np.ndarray:
     return held
 
 
-def region_grid(cfg: Config, env: PushRecoveryEnv) -> trial.Grid:
-    """The final evaluation's grid: standing, or `train.region_phases` phases of a step."""
-    t = cfg.train
-    return trial.Grid.for_env(env, t.region_directions, t.region_max_ns, t.region_magnitudes,
-                              t.region_phases)
-
-
 def finish(run: RunResult, out: str | os.PathLike, seed: int, figure: bool = True) -> dict:
     """Export the table, compare regions (none / default / learned), write summary.json."""
     out = Path(out)
-    trainer, cfg = run.trainer, run.cfg
+    trainer, cfg, rows = run.trainer, run.cfg, run.rows
     learned = run.learned
-    export.save(out / "params.npz", cfg, trainer.env.robot, learned)
-    tables = {"none": policy.zeros(cfg.table), "default": policy.default_table(cfg.table)}
+    export.save(out / runs.PARAMS, cfg, trainer.env.robot, learned)
+    tables = runs.reference_tables(cfg)
     start = {"default": "default", "zeros": "none"}.get(cfg.train.init, "start")
     if start == "start":                       # an export's table: scored as well
         tables["start"] = start_table(cfg)
-    tables["learned"] = learned
-    grid = region_grid(cfg, trainer.env)
-    batch = jax.tree.map(lambda *x: jnp.stack(x), *tables.values())
-    t0 = time.perf_counter()
+    grid = runs.region_grid(cfg, trainer.env)
     # Through the episodes' own trial program (on the whole mesh): no compile of its own.
-    regions = dict(zip(tables, trial.stability_region(trainer.env, batch, grid,
-                                                      trainer.evaluate)))
-    region_s = time.perf_counter() - t0
-    rows = run.rows
-    grid_fitness = {k: float(np.mean(r.fitness)) for k, r in regions.items()}
+    regions, region_s = runs.final_regions(trainer.env, grid, tables, learned,
+                                           trainer.evaluate)
     summary = {
         "episodes": len(rows),
         "trials_per_episode": trainer.trials_per_episode,
-        # The starting and the learned table on one fixed set of pushes (the region grid):
-        # episode fitness is measured on each episode's own random pushes, too noisy to
-        # compare first with last.
-        "fitness_first": round(grid_fitness[start], 4),
-        "fitness_last": round(grid_fitness["learned"], 4),
-        "fitness_grid": {k: round(v, 4) for k, v in grid_fitness.items()},
-        "episode_fitness_first": rows[0]["fitness"] if rows else None,
-        "episode_fitness_last": rows[-1]["fitness"] if rows else None,
-        "episode_fall_rate_first": rows[0]["fall_rate"] if rows else None,
-        "episode_fall_rate_last": rows[-1]["fall_rate"] if rows else None,
+        **runs.grid_scores(regions, start),
+        **runs.first_last(rows, {"episode_fitness": "fitness",
+                                 "episode_fall_rate": "fall_rate"}),
         "wall_s": round(run.wall_s, 2),
         "first_episode_s": round(run.compile_s, 2),
         "region_s": round(region_s, 2),
-        "devices": int(trainer.mesh.devices.size),
-        "backend": jax.default_backend(),
-        "device_kind": jax.devices()[0].device_kind,
+        **runs.machine(trainer.mesh.devices.size),
         "seed": seed,
         "walk": cfg.env.walk,
-        **region_summary(regions, grid),
-        "params": str(out / "params.npz"),
+        **runs.region_summary(regions, grid),
+        "params": str(out / runs.PARAMS),
     }
     if run.best is not None:
-        b = run.best
-        last = [r["validation_fitness"] for r in rows if r.get("validation_fitness") is not None]
-        summary["validation"] = {
-            "pushes": trainer.validation_size,
-            "fitness_start": round(float(b.start), 4),
-            "fitness_best": round(float(b.fitness), 4),
-            "best_episode": int(b.episode),
-            "fitness_last": round(float(last[-1]), 4) if last else None,
-        }
-    return write_summary(out, summary, regions if figure else None,
-                         f"Stability region ({cfg.env.walk}), {len(rows)} episodes")
+        summary["validation"] = validation_summary(run)
+    return runs.write_summary(out, summary, regions if figure else None,
+                              f"Stability region ({cfg.env.walk}), {len(rows)} episodes")
 
 
-def region_summary(regions: dict, grid: trial.Grid) -> dict:
-    """summary.json's region keys for named `trial.Region`s on `grid` (phase mean area,
-    per-phase areas, the worst phase's largest impulse per direction)."""
+def validation_summary(run: RunResult) -> dict:
+    """summary.json's "validation": the start's, the best and the last validation fitness
+    (`train.select_best`), and the episode of the best."""
+    b = run.best
+    last = [r["validation_fitness"] for r in run.rows
+            if r.get("validation_fitness") is not None]
     return {
-        "area_ns2": {k: round(float(np.mean(r.area_ns2)), 4) for k, r in regions.items()},
-        "area_ns2_by_phase": {k: [round(float(a), 4) for a in r.area_ns2]
-                              for k, r in regions.items()},
-        "region_phases": list(grid.phases),
-        "directions_deg": list(grid.directions_deg),
-        "max_impulse_ns": {k: np.round(r.max_impulse_ns.min(axis=0), 3).tolist()
-                           for k, r in regions.items()},
+        "pushes": run.trainer.validation_size,
+        "fitness_start": round(float(b.start), 4),
+        "fitness_best": round(float(b.fitness), 4),
+        "best_episode": int(b.episode),
+        "fitness_last": round(float(last[-1]), 4) if last else None,
     }
-
-
-def write_summary(out: Path, summary: dict, regions: dict | None, title: str) -> dict:
-    """Draw `regions` (unless None) to out/stability_region.png and write summary.json
-    atomically; returns the summary (with "figure" when drawn)."""
-    if regions is not None:
-        evaluate.plot_regions(regions, out / "stability_region.png", title=title)
-        summary["figure"] = str(out / "stability_region.png")
-    tmp = out / ".summary.json.tmp"
-    tmp.write_text(json.dumps(summary, indent=2))
-    os.replace(tmp, out / "summary.json")
-    return summary
-
