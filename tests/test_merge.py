@@ -116,14 +116,15 @@ def test_walking_table_without_ws_axis_is_refused(exports, robot, tmp_path):
 
 
 def test_an_older_export_missing_a_controller_field_merges(exports, tmp_path):
-    """An export from before a `RecoveryConfig` field existed reads it as its default, as
-    the runtime does: it is the same controller."""
+    """An export of a version before a `RecoveryConfig` field existed (version 4, before
+    `step_add_axis`) reads it as its default (`export.load`): it is the same controller."""
     paths, _ = exports
     with np.load(paths["standing"]) as z:
         arrays = {k: z[k] for k in z.files}
     rec = json.loads(str(arrays["recovery_json"]))
     del rec["step_add_axis"]
     arrays["recovery_json"] = np.asarray(json.dumps(rec, sort_keys=True))
+    arrays["schema_version"] = np.asarray(4, np.int32)
     old = export.write_npz_atomic(tmp_path / "old.npz", arrays)
     out = export.merge_stop_cells(old, paths["walking"], tmp_path / "m.npz")
     np.testing.assert_array_equal(export.load(out).table["gain"][:, :, :, walk.STOP],

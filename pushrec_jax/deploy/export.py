@@ -21,8 +21,24 @@ Flat named arrays, no pickle (DESIGN: export). One file holds:
 | `config_json` | the whole training `Config` as JSON |
 
 The `table_*` fields belong to `policy_kind` "table", the `mlp_*` fields to "mlp"; the rest
-is common. `save` writes through a temporary file and renames it, so an existing export is never left
-half-written. `load` checks every field and raises `ExportError` with one line naming it.
+is common. `save` writes through a temporary file and renames it, so an existing export is
+never left half-written. `load` checks every field and raises `ExportError` with one line
+naming it.
+
+Versions (`SCHEMAS`; `save` writes the last, `load` reads each of them):
+
+| version | adds |
+| --- | --- |
+| 1 | the fields above but the leg geometry and the MLP; `recovery_json` with the hip's and the swing leg's constants |
+| 2 | `leg_hip_pos`, `leg_lengths` |
+| 3 | `policy_kind` "mlp" and its `mlp_*` fields |
+| 4 | `recovery_json`'s `mlp_deadband` |
+| 5 | `recovery_json`'s `step_add_axis` |
+
+A field a file's version lacks takes its default (`ARRAY_DEFAULTS`, `RECOVERY_DEFAULTS`);
+another version number is refused, naming it. The JSON sections other than
+`recovery_json`'s keys above are the training config's (`config.from_dict` gives a key a
+section lacks its default).
 """
 
 from __future__ import annotations
@@ -41,7 +57,6 @@ import numpy as np
 from pushrec_jax import config as config_lib
 from pushrec_jax.config import TableSpec
 
-SCHEMA_VERSION = 1
 TABLE_FIELDS = ("deadband", "gain", "punch", "saturation")
 N_CTRL, N_CHAN, N_IN = 3, 2, 3   # controllers x channels x inputs, as in policy.py
 
@@ -63,8 +78,8 @@ class Export(NamedTuple):
     walk_com_height_m: float
     walk_t_step_s: float
     sensors: dict
-    leg_hip_pos: np.ndarray
-    leg_lengths: np.ndarray
+    leg_hip_pos: np.ndarray | None   # None: not recorded (schema version 1)
+    leg_lengths: np.ndarray | None
     control_hz: float
     dt_s: float
     config: dict
@@ -72,11 +87,16 @@ class Export(NamedTuple):
     robot_mjcf_sha256: str
     policy_kind: str = "table"
     mlp: dict | None = None   # obs_mean, obs_std, weights [(in, out)], biases [(out,)]
+    schema_version: int = 0   # the file's; `save` writes SCHEMA_VERSION
 
     def cells(self) -> tuple[int, ...]:
-        return (len(self.edges["imu"]) + 1, len(self.edges["gyro"]) + 1,
-                len(self.edges["foot"]) + 1, 4 if self.use["ws"] else 1,
-                2 if self.use["ps_hip"] else 1, 2 if self.use["ps_step"] else 1)
+        return cells(self.edges, self.use)
+
+
+def cells(edges: dict, use: dict) -> tuple[int, ...]:
+    """The table's cell axes: the bins of θ_IMU, θ_gyro, θ_foot, then WS, PS_hip, PS_step."""
+    return (len(edges["imu"]) + 1, len(edges["gyro"]) + 1, len(edges["foot"]) + 1,
+            4 if use["ws"] else 1, 2 if use["ps_hip"] else 1, 2 if use["ps_step"] else 1)
 
 
 # The learned tables kept in the repo and their manifest; its `robot` entry names the one the
@@ -208,119 +228,190 @@ def save(path: str | os.PathLike, cfg, robot, policy) -> Path:
     return write_npz_atomic(path, to_arrays(cfg, robot, policy))
 
 
-_SCALARS = {
-    "schema_version": "i", "control_hz": "f", "dt_s": "f", "walk_tau_s": "f",
-    "walk_com_height_m": "f", "walk_t_step_s": "f",
-}
-_TABLE_SCALARS = {"table_use_ws": "b", "table_use_ps_hip": "b", "table_use_ps_step": "b"}
+# --- the schema, by version -----------------------------------------------------------------
+# A version is a field set: the arrays every export of it holds, the arrays of each policy
+# kind, and the keys of `recovery_json` the runtime reads. Each version adds to the one before.
+COMMON_V1 = ("schema_version", "policy_kind", "robot_name", "robot_mjcf_sha256",
+             "recovery_limits", "recovery_json", "walk_json", "walk_tau_s", "walk_com_height_m",
+             "walk_t_step_s", "sensors_json", "control_hz", "dt_s", "config_json")
+LEG = ("leg_hip_pos", "leg_lengths")
+TABLE_ARRAYS = (tuple(f"table_{n}" for n in TABLE_FIELDS)
+                + ("table_imu_edges", "table_gyro_edges", "table_foot_edges",
+                   "table_use_ws", "table_use_ps_hip", "table_use_ps_step"))
+MLP_ARRAYS = ("mlp_obs_mean", "mlp_obs_std", "mlp_n_layers")   # and mlp_w{i}, mlp_b{i}
+RECOVERY_V1 = ("hip_reach", "hip_timeout_s", "hip_return_s", "hip_arms", "swing_kp_scale",
+               "level_swing")
+SENSORS_KEYS = ("filter_tau_s",)
+
+
+class Schema(NamedTuple):
+    arrays: tuple[str, ...]            # every export of this version
+    kinds: dict[str, tuple[str, ...]]  # policy_kind -> its own arrays
+    recovery_keys: tuple[str, ...]     # recovery_json keys the runtime reads
+
+
+_V1 = Schema(COMMON_V1, {"table": TABLE_ARRAYS}, RECOVERY_V1)
+_V2 = _V1._replace(arrays=COMMON_V1 + LEG)                  # leg geometry: θ_foot's FK
+_V3 = _V2._replace(kinds={"table": TABLE_ARRAYS, "mlp": MLP_ARRAYS})   # the PPO MLP
+_V4 = _V3._replace(recovery_keys=RECOVERY_V1 + ("mlp_deadband",))     # the MLP's trigger
+_V5 = _V4._replace(recovery_keys=_V4.recovery_keys + ("step_add_axis",))  # re-aimed steps
+SCHEMAS = {1: _V1, 2: _V2, 3: _V3, 4: _V4, 5: _V5}
+SCHEMA_VERSION = max(SCHEMAS)           # what `save` writes
+CURRENT = SCHEMAS[SCHEMA_VERSION]
+POLICY_KINDS = tuple(CURRENT.kinds)
+# What a field takes in a file whose version lacks it. Version-1 files were written while
+# versions 2-5's fields were added, so a later field a file carries is read and checked
+# whatever its version; only an absent one takes its default.
+ARRAY_DEFAULTS = {"leg_hip_pos": None, "leg_lengths": None}   # not recorded
+RECOVERY_DEFAULTS = {k: getattr(config_lib.RecoveryConfig(), k)
+                     for k in ("mlp_deadband", "step_add_axis")}
+
+_SCALARS = {"schema_version": "i", "control_hz": "f", "dt_s": "f", "walk_tau_s": "f",
+            "walk_com_height_m": "f", "walk_t_step_s": "f", "table_use_ws": "b",
+            "table_use_ps_hip": "b", "table_use_ps_step": "b", "mlp_n_layers": "i"}
 _STRINGS = ("policy_kind", "robot_name", "robot_mjcf_sha256", "recovery_json", "walk_json",
             "sensors_json", "config_json")
-REQUIRED = tuple(_SCALARS) + _STRINGS + ("recovery_limits", "leg_hip_pos", "leg_lengths")
-REQUIRED_TABLE = (tuple(_TABLE_SCALARS) + tuple(f"table_{n}" for n in TABLE_FIELDS)
-                  + ("table_imu_edges", "table_gyro_edges", "table_foot_edges"))
-REQUIRED_MLP = ("mlp_obs_mean", "mlp_obs_std", "mlp_n_layers")
-POLICY_KINDS = ("table", "mlp")
+_JSON = ("recovery_json", "walk_json", "sensors_json", "config_json")
 
 
 def load(path: str | os.PathLike, robot=None) -> Export:
-    """Read and check an export; with `robot`, also that it was made for this robot's MJCF.
+    """Read and check an export of any version in `SCHEMAS`; with `robot`, also that it was
+    made for this robot's MJCF.
 
     Raises `ExportError` naming the file and the field: not a `.npz` (or truncated), a
-    missing field, a wrong type or shape, non-finite numbers, another schema or robot.
+    version this loader does not read, a field missing for its version, a wrong type or
+    shape, non-finite numbers, another robot.
     """
+    where = Path(path).name
+    raw = _read_npz(path)
+    version = _version(raw, where)
+    kind = _policy_kind(raw, where)
+    _require(raw, version, kind, where)
+    vals = {k: _scalar(raw, k, sk, where) for k, sk in _SCALARS.items() if k in raw}
+    vals.update((k, _string(raw, k, where)) for k in _STRINGS)
+    sections = _sections(vals, version, where)
+    limits, leg_hip_pos, leg_lengths = _common_arrays(raw, where)
+    table, edges, use, mlp = {}, {}, {}, None
+    if kind == "table":
+        edges, use = _table_edges(raw, vals, where)
+        table = _table(raw, edges, use, where)
+    else:
+        mlp = _check_mlp(raw, vals["mlp_n_layers"], where)
+    ex = Export(table, edges, use, limits, sections["recovery_json"], sections["walk_json"],
+                vals["walk_tau_s"], vals["walk_com_height_m"], vals["walk_t_step_s"],
+                sections["sensors_json"], leg_hip_pos, leg_lengths, vals["control_hz"],
+                vals["dt_s"], sections["config_json"], vals["robot_name"],
+                vals["robot_mjcf_sha256"], kind, mlp, version)
+    if robot is not None:
+        _check_robot(ex, robot, where)
+    return ex
+
+
+def _read_npz(path) -> dict[str, np.ndarray]:
     path = Path(path)
-    where = path.name
     if not path.is_file():
         raise ExportError(f"{path}: no such file")
     try:
         with np.load(path, allow_pickle=False) as z:
-            raw = {k: z[k] for k in z.files}
+            return {k: z[k] for k in z.files}
     except (zipfile.BadZipFile, OSError, ValueError, EOFError) as err:
-        raise ExportError(f"{where}: not a readable .npz export (truncated or corrupt?): "
+        raise ExportError(f"{path.name}: not a readable .npz export (truncated or corrupt?): "
                           f"{err}") from None
-    missing = [k for k in REQUIRED if k not in raw]
-    if missing:
-        raise ExportError(f"{where}: missing field '{missing[0]}'"
-                          + (f" (and {len(missing) - 1} more)" if len(missing) > 1 else ""))
-    for k in _STRINGS:
-        if raw[k].shape != () or raw[k].dtype.kind != "U":
-            raise ExportError(f"{where}: field '{k}' must be a string")
-    kind = str(raw["policy_kind"])
+
+
+def _version(raw, where) -> int:
+    """The file's `schema_version`, one of `SCHEMAS`, or an error naming it."""
+    if "schema_version" not in raw:
+        raise ExportError(f"{where}: missing field 'schema_version'")
+    version = _scalar(raw, "schema_version", "i", where)
+    if version not in SCHEMAS:
+        raise ExportError(f"{where}: field 'schema_version' is {version}: this loader reads "
+                          f"versions {min(SCHEMAS)}-{max(SCHEMAS)}")
+    return version
+
+
+def _policy_kind(raw, where) -> str:
+    kind = _string(raw, "policy_kind", where)
     if kind not in POLICY_KINDS:
         raise ExportError(f"{where}: field 'policy_kind' is {kind!r}; known: "
                           f"{', '.join(POLICY_KINDS)}")
-    need = REQUIRED_TABLE if kind == "table" else REQUIRED_MLP
+    return kind
+
+
+def _require(raw, version, kind, where) -> None:
+    """Every array the file's version holds, and its policy kind's."""
+    schema = SCHEMAS[version]
+    need = schema.arrays + CURRENT.kinds[kind]
     missing = [k for k in need if k not in raw]
     if missing:
-        raise ExportError(f"{where}: missing field '{missing[0]}' (policy_kind {kind!r})"
-                          + (f" (and {len(missing) - 1} more)" if len(missing) > 1 else ""))
-    vals = {}
-    scalars = dict(_SCALARS, **(_TABLE_SCALARS if kind == "table" else {"mlp_n_layers": "i"}))
-    for k, sk in scalars.items():
-        a = raw[k]
-        ok = a.shape == () and {"i": a.dtype.kind in "iu", "f": a.dtype.kind in "fiu",
-                                "b": a.dtype.kind == "b"}[sk]
-        if not ok or (sk == "f" and not np.isfinite(a)):
-            raise ExportError(f"{where}: field '{k}' must be a finite scalar of kind "
-                              f"{sk}, got {a.dtype} {a.shape}")
-        vals[k] = a.item()
-    for k in _STRINGS:
-        vals[k] = str(raw[k])
-    if vals["schema_version"] != SCHEMA_VERSION:
-        raise ExportError(f"{where}: field 'schema_version' is {vals['schema_version']}, this "
-                          f"runtime reads {SCHEMA_VERSION}")
-    parsed = {}
-    for k in ("recovery_json", "walk_json", "sensors_json", "config_json"):
+        more = f" (and {len(missing) - 1} more)" if len(missing) > 1 else ""
+        raise ExportError(f"{where}: missing field '{missing[0]}' (schema_version {version}, "
+                          f"policy_kind {kind!r}){more}")
+
+
+def _scalar(raw, k, sk, where):
+    a = raw[k]
+    ok = a.shape == () and {"i": a.dtype.kind in "iu", "f": a.dtype.kind in "fiu",
+                            "b": a.dtype.kind == "b"}[sk]
+    if not ok or (sk == "f" and not np.isfinite(a)):
+        raise ExportError(f"{where}: field '{k}' must be a finite scalar of kind {sk}, got "
+                          f"{a.dtype} {a.shape}")
+    return a.item()
+
+
+def _string(raw, k, where) -> str:
+    if k not in raw:
+        raise ExportError(f"{where}: missing field '{k}'")
+    if raw[k].shape != () or raw[k].dtype.kind != "U":
+        raise ExportError(f"{where}: field '{k}' must be a string")
+    return str(raw[k])
+
+
+def _sections(vals, version, where) -> dict[str, dict]:
+    """The JSON sections; `recovery_json` with the keys its version lacks at their defaults."""
+    out = {}
+    for k in _JSON:
         try:
-            parsed[k] = json.loads(vals[k])
+            out[k] = json.loads(vals[k])
         except json.JSONDecodeError:
             raise ExportError(f"{where}: field '{k}' is not valid JSON") from None
+        if not isinstance(out[k], dict):
+            raise ExportError(f"{where}: field '{k}' is not a JSON object")
+    for field, keys, have in (("recovery_json", SCHEMAS[version].recovery_keys,
+                               out["recovery_json"]),
+                              ("sensors_json", SENSORS_KEYS, out["sensors_json"])):
+        missing = [key for key in keys if key not in have]
+        if missing:
+            raise ExportError(f"{where}: field '{field}' has no '{missing[0]}' (schema_version "
+                              f"{version})")
+    rec = dict(RECOVERY_DEFAULTS, **out["recovery_json"])
+    if not 0.0 <= float(rec["mlp_deadband"]) < 1.0:
+        raise ExportError(f"{where}: field 'recovery_json': mlp_deadband must be in [0, 1), "
+                          f"got {rec['mlp_deadband']}")
+    out["recovery_json"] = rec
+    return out
+
+
+def _common_arrays(raw, where):
+    """recovery_limits, and the leg geometry where the file has it (None where not)."""
     lim = raw["recovery_limits"]
     if lim.shape != (3,) or lim.dtype.kind != "f" or not np.all(np.isfinite(lim)) \
             or np.any(lim <= 0):
         raise ExportError(f"{where}: field 'recovery_limits' must be 3 positive floats")
+    leg = dict(ARRAY_DEFAULTS)
     for k, shape in (("leg_hip_pos", (2, 3)), ("leg_lengths", (3,))):
+        if k not in raw:
+            continue
         a = raw[k]
         if a.shape != shape or a.dtype.kind != "f" or not np.all(np.isfinite(a)):
             raise ExportError(f"{where}: field '{k}' must be finite floats of shape {shape}")
-    if np.any(raw["leg_lengths"] <= 0):
+        leg[k] = a.astype(np.float64)
+    if leg["leg_lengths"] is not None and np.any(leg["leg_lengths"] <= 0):
         raise ExportError(f"{where}: field 'leg_lengths' must be positive")
-    edges, use, table, mlp = {}, {}, {}, None
-    if kind == "table":
-        edges, use = _check_table_edges(raw, vals, where)
-    else:
-        mlp = _check_mlp(raw, vals["mlp_n_layers"], where)
-    ex = Export(table, edges, use, lim.astype(np.float32), parsed["recovery_json"],
-                parsed["walk_json"], vals["walk_tau_s"], vals["walk_com_height_m"],
-                vals["walk_t_step_s"], parsed["sensors_json"],
-                raw["leg_hip_pos"].astype(np.float64), raw["leg_lengths"].astype(np.float64),
-                vals["control_hz"],
-                vals["dt_s"], parsed["config_json"], vals["robot_name"],
-                vals["robot_mjcf_sha256"], kind, mlp)
-    if kind == "table":
-        want = ex.cells() + (N_CTRL, N_CHAN, N_IN)
-        for n in TABLE_FIELDS:
-            a = raw[f"table_{n}"]
-            if a.shape != want or a.dtype != np.float32:
-                raise ExportError(f"{where}: field 'table_{n}' has {a.dtype} {a.shape}, the "
-                                  f"bin edges ask for float32 {want}")
-            if not np.all(np.isfinite(a)):
-                raise ExportError(f"{where}: field 'table_{n}' holds non-finite numbers")
-            if n in ("deadband", "saturation") and np.any(a < 0):
-                raise ExportError(f"{where}: field 'table_{n}' must be >= 0")
-            ex.table[n] = a
-    if robot is not None:
-        name, sha = robot_desc_name(robot), mjcf_sha256(robot_mjcf(robot))
-        if ex.robot_name != name:
-            raise ExportError(f"{where}: field 'robot_name' is {ex.robot_name!r}, this robot "
-                              f"is {name!r}")
-        if ex.robot_mjcf_sha256 != sha:
-            raise ExportError(f"{where}: field 'robot_mjcf_sha256' does not match "
-                              f"{robot_mjcf(robot).name} (exported for another model version)")
-    return ex
+    return lim.astype(np.float32), leg["leg_hip_pos"], leg["leg_lengths"]
 
 
-def _check_table_edges(raw, vals, where):
+def _table_edges(raw, vals, where):
     edges = {}
     for n in ("imu", "gyro", "foot"):
         e = raw[f"table_{n}_edges"]
@@ -330,6 +421,33 @@ def _check_table_edges(raw, vals, where):
                               f"floats")
         edges[n] = e.astype(np.float64)
     return edges, {n: bool(vals[f"table_use_{n}"]) for n in ("ws", "ps_hip", "ps_step")}
+
+
+def _table(raw, edges, use, where) -> dict[str, np.ndarray]:
+    """The four parameter arrays, each of the shape the bins and phases give."""
+    want = cells(edges, use) + (N_CTRL, N_CHAN, N_IN)
+    table = {}
+    for n in TABLE_FIELDS:
+        a = raw[f"table_{n}"]
+        if a.shape != want or a.dtype != np.float32:
+            raise ExportError(f"{where}: field 'table_{n}' has {a.dtype} {a.shape}, the bin "
+                              f"edges ask for float32 {want}")
+        if not np.all(np.isfinite(a)):
+            raise ExportError(f"{where}: field 'table_{n}' holds non-finite numbers")
+        if n in ("deadband", "saturation") and np.any(a < 0):
+            raise ExportError(f"{where}: field 'table_{n}' must be >= 0")
+        table[n] = a
+    return table
+
+
+def _check_robot(ex, robot, where) -> None:
+    name, sha = robot_desc_name(robot), mjcf_sha256(robot_mjcf(robot))
+    if ex.robot_name != name:
+        raise ExportError(f"{where}: field 'robot_name' is {ex.robot_name!r}, this robot is "
+                          f"{name!r}")
+    if ex.robot_mjcf_sha256 != sha:
+        raise ExportError(f"{where}: field 'robot_mjcf_sha256' does not match "
+                          f"{robot_mjcf(robot).name} (exported for another model version)")
 
 
 MLP_OBS, MLP_OUT_MIN = 13, 6   # env.OBS_SIZE; at least the 6 action means

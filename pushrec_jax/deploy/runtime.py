@@ -151,12 +151,9 @@ class Controller:
         self.hip_arms = bool(rec["hip_arms"])
         self.swing_kp_scale = float(rec["swing_kp_scale"])
         self.level_swing = bool(rec["level_swing"])
-        # Absent before session 8: those exports get the default, as `config.from_dict` gives.
-        self.step_add_axis = bool(rec.get("step_add_axis", True))
-        self.mlp_deadband = float(rec.get("mlp_deadband", 0.0))   # absent before session 6
-        if not 0.0 <= self.mlp_deadband < 1.0:
-            raise export_lib.ExportError(f"field 'recovery_json': mlp_deadband must be in "
-                                         f"[0, 1), got {self.mlp_deadband}")
+        # Keys an export's version lacks are at their defaults here (`export.load`).
+        self.step_add_axis = bool(rec["step_add_axis"])
+        self.mlp_deadband = float(rec["mlp_deadband"])    # in [0, 1) (`export.load`)
         self.filter_tau_s = float(ex.sensors["filter_tau_s"])
         self.control_hz = float(ex.control_hz)
         self.tau_s = float(ex.walk_tau_s)   # the LIPM time constant (recovery.falling_y)
