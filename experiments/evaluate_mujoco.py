@@ -3,9 +3,9 @@
     python experiments/evaluate_mujoco.py runs/quick/params.npz --json
     python experiments/evaluate_mujoco.py runs/gpu/params.npz --walk forward --phases 4 --json
     python experiments/evaluate_mujoco.py runs/ppo_quick/params.npz --json     # an MLP
-    python experiments/evaluate_mujoco.py assets/tables/merged.npz --walk stop --trial-s 4 --json
+    python experiments/evaluate_mujoco.py assets/tables/walking_and_standing.npz --walk stop --trial-s 4 --json
     python experiments/evaluate_mujoco.py none --walk forward --json      # the bare walk
-    python experiments/evaluate_mujoco.py assets/tables/merged_tune_long.npz --latency-ticks 1
+    python experiments/evaluate_mujoco.py assets/tables/robot.npz --latency-ticks 1
 
 The same push trials as training, twice: in MJX at the training time step (the high level
 in JAX), and in MuJoCo C (`mujoco.mj_step`) at a finer step (`--dt`, default 0.0005 s) with

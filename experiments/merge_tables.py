@@ -1,9 +1,9 @@
 """One table for standing and walking: merge a standing run's STOP cells into a walking run.
 
     python experiments/train_es.py --preset gpu --out runs/gpu                          # standing
-    python experiments/train_es.py --preset gpu --set env.walk=forward --out runs/gpu_forward
+    python experiments/train_es.py --preset gpu --set env.walk=forward --out runs/gpu_walking
     python experiments/merge_tables.py --standing runs/gpu/params.npz \\
-        --walking runs/gpu_forward/params.npz --out runs/merged/params.npz
+        --walking runs/gpu_walking/params.npz --out runs/merged/params.npz
     python experiments/stability_region.py --params runs/merged/params.npz --walk stop --json
 
 A table with the walk state WS among its inputs (`table.use_ws`, the `gpu` preset's table)

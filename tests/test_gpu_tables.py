@@ -40,7 +40,7 @@ def _run(tmp_path, t, *runs, rc=0):
     env = dict(os.environ, PATH=f"{bin_}:{os.environ['PATH']}", OUT=str(out), T=str(t),
                CALLS=str(tmp_path / "calls"))
     res = subprocess.run(["bash", str(SCRIPT), *runs], cwd=tmp_path, env=env,
-                         capture_output=True, text=True, timeout=60)
+                         capture_output=True, text=True, timeout=60, check=False)
     assert res.returncode == rc, res.stderr
     return out, res.stdout, res.stderr
 

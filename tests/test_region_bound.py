@@ -91,7 +91,7 @@ def test_bad_input_exits_2_with_one_line(rb, argv, message, capsys):
 def test_figure_draws_the_start_the_bounds_and_the_target(rb, tmp_path):
     dirs = [0.0, 90.0, 180.0, 270.0]
     s = np.ones((2, 1, 4, 2), bool)
-    report = {"table": "assets/tables/merged.npz", "walk": "stop", "dt_s": 0.002,
+    report = {"table": "assets/tables/walking_and_standing.npz", "walk": "stop", "dt_s": 0.002,
               "candidates": 2, **rb.bound(dirs, (1.6, 2.0), s)}
     out = tmp_path / "bound.png"
     rb.figure(out, dirs, report, target_ns2=8.0)

@@ -58,7 +58,7 @@ def test_no_push_no_strategy(tmp_path):
     """With the pushes at 0 rad/s the robot's table (the default) stands still: no capture
     step, and the hips move less than 0.01 rad. (Its STOP cells bend the hips in proportion
     to θ_IMU's pitch from zero, so the readings' noise moves them a little: 0.0076 rad at
-    most, session 35; the table before it, merged_tune.npz, not at all.)"""
+    most; the table before it, robot_previous.npz, not at all.)"""
     r = bench("--push-rad-s", "0", "--ticks", "200", "--json")
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout)

@@ -2,12 +2,13 @@
 
     python experiments/analysis/capture_bound.py --json
     python experiments/analysis/capture_bound.py --fire-s 0.05 --set walk.capture_max_step_m=0.2 --json
-    python experiments/stability_region.py --params assets/tables/merged.npz --walk stop \
-        --against none,default --json > merged.json
-    python experiments/analysis/capture_bound.py --measured merged=merged.json \
+    python experiments/stability_region.py --params assets/tables/walking_and_standing.npz \
+        --walk stop --against none,default --json > measured.json
+    python experiments/analysis/capture_bound.py --measured learned=measured.json \
         --figure docs/figures/capture_bound.png
-    python experiments/analysis/capture_bound.py --fire-s 0.04 --shed-from assets/tables/merged.npz \
-        --measured merged=merged.json --figure docs/figures/capture_bound.png --json
+    python experiments/analysis/capture_bound.py --fire-s 0.04 \
+        --shed-from assets/tables/walking_and_standing.npz --measured learned=measured.json \
+        --figure docs/figures/capture_bound.png --json
 
 `pushrec_jax.analysis.capturability`: for each direction the largest push whose capture point the
 linear inverted pendulum can bring inside the support polygon, with no step (ZMP anywhere in

@@ -1,7 +1,7 @@
 """Tables tuned to one push each, standing: the table family's reach, push by push.
 
     python experiments/analysis/push_oracle.py --pushes 0@1.8,180@2.0 --json
-    python experiments/analysis/push_oracle.py --params assets/tables/merged_tune.npz \
+    python experiments/analysis/push_oracle.py --params assets/tables/robot_previous.npz \
         --pushes 0@1.8,0@2.0,45@2.0,90@1.8,135@2.2,180@2.2 --iterations 25 --pairs 16 \
         --mujoco --out runs/oracle --json
 
@@ -30,10 +30,10 @@ import sys
 import time
 from pathlib import Path
 
-# The start of docs/RECOVERY.md's runs (session 27): the robot's table then. The robot's table
-# since session 35 is export.robot_table(); pass it as --params to start from it.
+# The start of docs/FINDINGS.md's per-push searches: robot_previous.npz. The robot's table is
+# export.robot_table(); pass it as --params to start from it.
 START_TABLE = str(Path(__file__).resolve().parents[2] / "assets" / "tables"
-                  / "merged_tune.npz")
+                  / "robot_previous.npz")
 
 
 def parse_pushes(text: str) -> list[tuple[float, float]]:
@@ -64,8 +64,8 @@ def parse(argv):
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--params", default=START_TABLE, metavar="PATH.npz|none|default",
-                   help="the table every search starts from (default: merged_tune.npz, the "
-                        "robot's table in sessions 19-34, as docs/RECOVERY.md ran it)")
+                   help="the table every search starts from (default: robot_previous.npz, "
+                        "the table docs/FINDINGS.md's searches start from)")
     p.add_argument("--pushes", required=True, metavar="DEG@NS,...")
     p.add_argument("--iterations", type=int, default=25)
     p.add_argument("--pairs", type=int, default=16, help="antithetic pairs per iteration")

@@ -1,6 +1,6 @@
 """How far any table near a start can push the stability region: a random-search bound.
 
-    python experiments/analysis/region_bound.py --params assets/tables/merged.npz --candidates 256 --json
+    python experiments/analysis/region_bound.py --params assets/tables/walking_and_standing.npz --candidates 256 --json
     python experiments/analysis/region_bound.py --recovery default --sigma 0.5,1.0 --ladder 1.6,2.0,2.4 --json
     python experiments/analysis/region_bound.py --params X.npz --save-best best.npz --json   # then score
         # best.npz with stability_region.py on the full grid

@@ -3,9 +3,9 @@
     python experiments/analysis/step_reach.py lateral --json            # default landing vs crossover
     python experiments/analysis/step_reach.py lateral --trace 1.75 --figure docs/figures/step_reach_lateral.png
     python experiments/analysis/step_reach.py sagittal --json           # the table's sagittal step swept
-    python experiments/analysis/step_reach.py sagittal --params assets/tables/merged.npz \
+    python experiments/analysis/step_reach.py sagittal --params assets/tables/walking_and_standing.npz \
         --first-step 0.06,0.09,0.12,0.15 --set recovery.x_capture_max_m=0.25 --json
-    python experiments/analysis/step_reach.py sagittal --params assets/tables/merged.npz \
+    python experiments/analysis/step_reach.py sagittal --params assets/tables/walking_and_standing.npz \
         --first-step 0.15 --trace 1.6 --set recovery.x_capture_max_m=0.25 \
         --figure docs/figures/step_reach_sagittal.png
 
