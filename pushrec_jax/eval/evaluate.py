@@ -7,9 +7,12 @@ The sweep itself is `trial.stability_region`; this module names the tables peopl
 
 from __future__ import annotations
 
+import functools
 import os
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -121,8 +124,6 @@ def _mean_polygon(reg: trial.Region) -> np.ndarray:
 def table_controller(cfg, robot, table):
     """The robot runtime (`runtime.Controller`) for a table given as arrays (`none`, `default`),
     through the same export file a trained table would come in."""
-
-
     with tempfile.TemporaryDirectory() as d:
         path = export.save(Path(d) / "reference.npz", cfg, robot, table)
         return runtime.Controller.load(path, robot)
@@ -145,99 +146,146 @@ def mujoco_trials(cfg, controller, pushes_ns, phase_ticks=(0,), robot=None, warm
     (`capturability.measure_shed`).
     Returns fell (len(phase_ticks), len(pushes_ns)) bool.
     """
-
-
-    robot = robot or robot_lib.load(dt_s=cfg.sim.dt_s)
-    spec, m = robot.spec, robot.model
-    params = walk.walk_params(cfg.walk, spec)
-    dt = 1.0 / cfg.sim.control_hz
-    substeps = cfg.sim.substeps
-    vx = cfg.env.walk_vx if cfg.env.walk == "forward" else 0.0
-    command = walk.WalkCommand.make(vx, 0.0, 0.0, cfg.env.walk != "stop")
-    walk_tick = jax.jit(lambda w, o, i: walk.walk_step(params, w, command, i, o, dt))
-    sense = jax.jit(lambda s, sd, sup: sensors.update(cfg.sensors, params.leg, s,
-                                                      sensors.read(spec, sd), sup, dt))
-    start = jax.jit(lambda sd: rollout.start_loop(robot, cfg, params, rollout._SensorData(sd)))
-    zero = walk.WalkInputs.zero()
-    n_ticks = int(round(cfg.env.trial_s / dt))
-    push_step = int(round(cfg.push.time_s / cfg.sim.dt_s))
-    warm = int(round(warmup_s / dt))
-    torso = spec.torso_body_id
-    tilt_max = np.radians(cfg.env.fall_tilt_deg)
-    low = cfg.env.fall_height * spec.torso_height_m
-
-    def inputs_from(out):
-        return zero._replace(
-            p_aux=jnp.asarray(out.p_aux, jnp.float32),
-            step_override=jnp.asarray(out.step_override),
-            step_target=jnp.asarray(out.step_target, jnp.float32),
-            step_update=jnp.asarray(out.step_update),
-            swing_leg=jnp.asarray(out.swing_leg, jnp.int32),
-            swing_kp_scale=jnp.asarray(out.swing_kp_scale, jnp.float32),
-            hip_offset=jnp.asarray(out.hip_offset, jnp.float32),
-            swing_level=jnp.asarray(out.swing_level, jnp.float32),
-            arm_offset=jnp.asarray(out.hip_offset * runtime.HIP_SIGN if controller is not None
-                                   and controller.hip_arms else np.zeros(2), jnp.float32))
-
-    def warmed(ticks):
-        d = mujoco.MjData(m)
-        d.qpos[:] = spec.qpos_stand
-        mujoco.mj_forward(m, d)
-        loop = start(d.sensordata.copy())
-        w, s, obs = loop.walk, loop.sensors, loop.obs
-        ws = jnp.asarray(walk.STOP)
-        for _ in range(ticks):
-            w, out = walk_tick(w, obs, zero)
-            ws = out.ws
-            q_t, kp = np.asarray(out.q_target, np.float64), np.asarray(out.kp_scale, np.float64)
-            for _ in range(substeps):
-                physics.mj_step(m, spec, d, q_t, kp)
-            s, obs = sense(s, d.sensordata.copy(), w.support)
-        return d, w, s, obs, ws
-
+    loop = _native_loop(cfg, robot or robot_lib.load(dt_s=cfg.sim.dt_s))
+    warm = int(round(warmup_s / loop.dt))
     fell = np.zeros((len(phase_ticks), len(pushes_ns)), bool)
     for a, ph in enumerate(phase_ticks):
-        d0, w0, s0, obs0, ws0 = warmed(warm + int(ph) + 1)   # as env._make_starts
+        start = _settled(loop, warm + int(ph) + 1)   # as env._make_starts
         for b, push in enumerate(np.asarray(pushes_ns, np.float64)):
-            d = mujoco.MjData(m)
-            d.qpos[:], d.qvel[:], d.act[:] = d0.qpos, d0.qvel, d0.act
-            d.time = 0.0
-            mujoco.mj_forward(m, d)
-            w, s, obs = w0, s0, obs0
-            inputs = zero
-            if controller is not None:
-                controller.reset()
-                controller.rpy = np.asarray(s0.rpy, np.float64)
-                # The readings on their way to the controller, oldest first (sensors._delay).
-                pipe = [tuple(np.asarray(x[k], np.float64) for x in s0.delayed)
-                        for k in range(cfg.sensors.latency_ticks)]
-            step_i = 0
-            for _ in range(n_ticks):
-                w, out = walk_tick(w, obs, inputs)
-                q_t, kp = np.asarray(out.q_target, np.float64), np.asarray(out.kp_scale,
-                                                                              np.float64)
-                for _ in range(substeps):
-                    physics.mj_step(m, spec, d, q_t, kp, push if step_i == push_step else None)
-                    if observe is not None:
-                        observe(a, b, d, step_i == push_step)
-                    step_i += 1
-                s, obs = sense(s, d.sensordata.copy(), w.support)
-                rot = d.xmat[torso].reshape(3, 3)
-                if (not np.all(np.isfinite(d.qpos)) or np.arccos(np.clip(rot[2, 2], -1, 1))
-                        > tilt_max or d.xpos[torso, 2] < low):
-                    fell[a, b] = True
-                    break
-                if controller is not None:
-                    sd = d.sensordata
-                    pipe.append((sd[spec.gyro_adr:spec.gyro_adr + 3].copy(),
-                                 sd[spec.accel_adr:spec.accel_adr + 3].copy(),
-                                 sd[spec.encoder_adr].copy()))
-                    gyro, accel, encoders = pipe.pop(0)
-                    r = controller.step(gyro, accel, encoders,
-                                        runtime.WalkPhase(int(out.ws), int(w.support),
-                                                          bool(w.overridden & w.active)), dt)
-                    inputs = inputs_from(r)
+            seen = None if observe is None else functools.partial(observe, a, b)
+            fell[a, b] = _native_trial(loop, controller, start, push, seen)
     return fell
+
+
+class _NativeLoop(NamedTuple):
+    """What a MuJoCo C trial runs each tick: the model, the JAX walk controller and sensor
+    filter (jitted), and the trial's constants from `cfg`."""
+
+    model: mujoco.MjModel
+    spec: robot_lib.RobotSpec
+    dt: float                  # the control period, s
+    substeps: int              # MuJoCo steps per tick
+    walk_tick: Callable        # (walk state, obs, WalkInputs) -> (walk state, WalkOutputs)
+    sense: Callable            # (sensor state, sensordata, support) -> (sensor state, obs)
+    start: Callable            # sensordata -> the start state of the tick loop
+    zero: walk.WalkInputs      # the walk's inputs with no high level
+    n_ticks: int               # ticks of a trial
+    push_step: int             # the MuJoCo step the push is delivered in
+    latency_ticks: int
+    tilt_max: float            # fallen past this torso tilt, rad
+    low: float                 # ... or below this torso height, m
+
+
+def _native_loop(cfg, robot) -> _NativeLoop:
+    spec = robot.spec
+    params = walk.walk_params(cfg.walk, spec)
+    dt = 1.0 / cfg.sim.control_hz
+    vx = cfg.env.walk_vx if cfg.env.walk == "forward" else 0.0
+    command = walk.WalkCommand.make(vx, 0.0, 0.0, cfg.env.walk != "stop")
+    return _NativeLoop(
+        model=robot.model, spec=spec, dt=dt, substeps=cfg.sim.substeps,
+        walk_tick=jax.jit(lambda w, o, i: walk.walk_step(params, w, command, i, o, dt)),
+        sense=jax.jit(lambda s, sd, sup: sensors.update(cfg.sensors, params.leg, s,
+                                                        sensors.read(spec, sd), sup, dt)),
+        start=jax.jit(lambda sd: rollout.start_loop(robot, cfg, params,
+                                                    rollout._SensorData(sd))),
+        zero=walk.WalkInputs.zero(),
+        n_ticks=int(round(cfg.env.trial_s / dt)),
+        push_step=int(round(cfg.push.time_s / cfg.sim.dt_s)),
+        latency_ticks=cfg.sensors.latency_ticks,
+        tilt_max=np.radians(cfg.env.fall_tilt_deg),
+        low=cfg.env.fall_height * spec.torso_height_m)
+
+
+def _settled(loop: _NativeLoop, ticks: int):
+    """(MjData, walk state, sensor state, obs) after `ticks` ticks of the bare walk from
+    the standing keyframe: a trial's start."""
+    m, spec = loop.model, loop.spec
+    d = mujoco.MjData(m)
+    d.qpos[:] = spec.qpos_stand
+    mujoco.mj_forward(m, d)
+    state = loop.start(d.sensordata.copy())
+    w, s, obs = state.walk, state.sensors, state.obs
+    for _ in range(ticks):
+        w, out = loop.walk_tick(w, obs, loop.zero)
+        _physics_tick(loop, d, out)
+        s, obs = loop.sense(s, d.sensordata.copy(), w.support)
+    return d, w, s, obs
+
+
+def _native_trial(loop: _NativeLoop, controller, start, push, observe=None) -> bool:
+    """Whether the robot falls in one trial from `start` (`_settled`), pushed by `push`
+    (N s, (x, y)) at `loop.push_step`; `observe(d, pushed)` after every MuJoCo step."""
+    d0, w, s, obs = start
+    d = mujoco.MjData(loop.model)
+    d.qpos[:], d.qvel[:], d.act[:] = d0.qpos, d0.qvel, d0.act
+    d.time = 0.0
+    mujoco.mj_forward(loop.model, d)
+    inputs = loop.zero
+    if controller is not None:
+        controller.reset()
+        controller.rpy = np.asarray(s.rpy, np.float64)
+        # The readings on their way to the controller, oldest first (sensors._delay).
+        pipe = [tuple(np.asarray(x[k], np.float64) for x in s.delayed)
+                for k in range(loop.latency_ticks)]
+    step_i = 0
+    for _ in range(loop.n_ticks):
+        w, out = loop.walk_tick(w, obs, inputs)
+        step_i = _physics_tick(loop, d, out, push, step_i, observe)
+        s, obs = loop.sense(s, d.sensordata.copy(), w.support)
+        if _fallen(loop, d):
+            return True
+        if controller is not None:
+            inputs = _high_level(loop, controller, pipe, d, out, w)
+    return False
+
+
+def _physics_tick(loop: _NativeLoop, d, out, push=None, step_i: int = 0,
+                  observe=None) -> int:
+    """One tick's MuJoCo C steps of the servo law toward the walk's targets `out`, pushed
+    in step `loop.push_step` (counting from `step_i`) when `push` is given; the next
+    step's index."""
+    q_t, kp = np.asarray(out.q_target, np.float64), np.asarray(out.kp_scale, np.float64)
+    for _ in range(loop.substeps):
+        pushed = push is not None and step_i == loop.push_step
+        physics.mj_step(loop.model, loop.spec, d, q_t, kp, push if pushed else None)
+        if observe is not None:
+            observe(d, pushed)
+        step_i += 1
+    return step_i
+
+
+def _fallen(loop: _NativeLoop, d) -> bool:
+    """Non-finite state, the torso tilted past `env.fall_tilt_deg` or below
+    `env.fall_height` of its standing height."""
+    rot = d.xmat[loop.spec.torso_body_id].reshape(3, 3)
+    return bool(not np.all(np.isfinite(d.qpos))
+                or np.arccos(np.clip(rot[2, 2], -1, 1)) > loop.tilt_max
+                or d.xpos[loop.spec.torso_body_id, 2] < loop.low)
+
+
+def _high_level(loop: _NativeLoop, controller, pipe: list, d, out, w) -> walk.WalkInputs:
+    """The runtime controller's step on the readings `sensors.latency_ticks` ticks old
+    (`pipe`, oldest first, takes this tick's), as the walk's next inputs."""
+    sd, spec = d.sensordata, loop.spec
+    pipe.append((sd[spec.gyro_adr:spec.gyro_adr + 3].copy(),
+                 sd[spec.accel_adr:spec.accel_adr + 3].copy(),
+                 sd[spec.encoder_adr].copy()))
+    gyro, accel, encoders = pipe.pop(0)
+    r = controller.step(gyro, accel, encoders,
+                        runtime.WalkPhase(int(out.ws), int(w.support),
+                                          bool(w.overridden & w.active)), loop.dt)
+    arms = r.hip_offset * runtime.HIP_SIGN if controller.hip_arms else np.zeros(2)
+    return loop.zero._replace(
+        p_aux=jnp.asarray(r.p_aux, jnp.float32),
+        step_override=jnp.asarray(r.step_override),
+        step_target=jnp.asarray(r.step_target, jnp.float32),
+        step_update=jnp.asarray(r.step_update),
+        swing_leg=jnp.asarray(r.swing_leg, jnp.int32),
+        swing_kp_scale=jnp.asarray(r.swing_kp_scale, jnp.float32),
+        hip_offset=jnp.asarray(r.hip_offset, jnp.float32),
+        swing_level=jnp.asarray(r.swing_level, jnp.float32),
+        arm_offset=jnp.asarray(arms, jnp.float32))
 
 
 def mujoco_region(cfg, controller, grid: trial.Grid, robot=None) -> trial.Region:
