@@ -1,7 +1,8 @@
-"""The learned tables committed for the robot (`assets/tables/`): each one is listed in the
-manifest, loads for this robot's MJCF (a changed model is caught here), is a learned table
-(not the hand-tuned start) trained on the pushes the manifest says, and steps the NumPy
-runtime in every walk state within the recovery limits."""
+"""The tables committed for the robot (`assets/tables/`): each one is listed in the manifest
+with its command, card and regions, loads for this robot's MJCF (a changed model is caught
+here), is what the manifest says (a learned table trained on the pushes it names, or the
+hand-tuned one bit for bit), and steps the NumPy runtime in every walk state within the
+recovery limits."""
 
 import json
 from pathlib import Path
@@ -9,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from pushrec_jax import config as config_lib
 from pushrec_jax.control import policy
 from pushrec_jax.deploy import export, runtime
 
@@ -24,7 +26,10 @@ def test_the_manifest_lists_every_committed_table_and_names_the_robots():
     robot = MANIFEST["robot"]["table"]
     assert robot == "default" or robot in MANIFEST["tables"], f"robot table {robot!r} unknown"
     for name, entry in ENTRIES:
-        assert entry["pushed"] in ("stop", "inplace", "forward"), name
+        assert entry["file"] == f"{name}.npz", "each table is named for its entry"
+        assert entry["command"] and entry["card"] and entry["what"], name
+        learned = entry.get("learned", True)
+        assert entry["pushed"] in (("stop", "inplace", "forward") if learned else (None,)), name
         for walk, area in entry["region_ns2"].items():
             assert walk in ("stop", "forward") and area > 0, name
 
@@ -47,12 +52,15 @@ def test_robot_table_is_the_manifests_and_a_bad_manifest_is_refused(tmp_path):
 def test_a_committed_table_loads_for_this_robot_and_steps_the_runtime(robot, name, entry):
     ex = export.load(TABLES / entry["file"], robot)   # the MJCF hash too
     assert ex.policy_kind == "table"
-    assert ex.config["env"]["walk"] == entry["pushed"], "trained on other pushes than listed"
-    # A learned table, not the start handed back.
     start = policy.default_table(export.table_spec(ex))
     moved = [float(np.max(np.abs(np.asarray(a) - np.asarray(b))))
              for a, b in zip(export.table_params(ex), start)]
-    assert max(moved) > 1e-3, f"{name}: the hand-tuned start, not a learned table"
+    if entry.get("learned", True):
+        assert ex.config["env"]["walk"] == entry["pushed"], "trained on other pushes than listed"
+        assert max(moved) > 1e-3, f"{name}: the hand-tuned start, not a learned table"
+    else:   # the hand-tuned table under the config `--recovery default` scores it with
+        assert max(moved) == 0.0, f"{name}: not policy.default_table"
+        assert ex.config == json.loads(config_lib.to_json(config_lib.Config())), name
 
     ctl = runtime.Controller(ex)
     limits = np.asarray(ex.recovery_limits) + 1e-6
