@@ -40,7 +40,7 @@ ROOT = Path(__file__).resolve().parents[2]
 # On the robot the package is a copied checkout, not installed (its install pulls in JAX).
 sys.path.insert(0, str(ROOT))
 
-from pushrec_jax import export as export_lib  # noqa: E402  (NumPy only)
+from pushrec_jax.deploy import export as export_lib  # noqa: E402  (NumPy only)
 from pushrec_jax.deploy import runtime  # noqa: E402
 
 WARMUP_TICKS = 100
