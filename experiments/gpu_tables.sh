@@ -15,27 +15,32 @@
 # Then `experiments/merge_tables.py` puts a walking run's cells with a standing table's STOP
 # cells (tables.json gives each table's command).
 #
-# One call holds about 570 s. standing (~250 s on one H100), walking_tune (~380 s on one
-# H200) and stop_tune (~190 s on one H200) each finish in one. walking (300 episodes, about
-# 3.2 s an episode: ~1,000 s) and walking_long (600 episodes, about 1.9 s an episode:
-# ~1,150 s) do not: one call ends them at the episode its time reached, exported there. A
-# run whose folder runs/gpu_NAME/ the call carries (unpacked from an earlier call's
-# runs.tgz) goes on from its checkpoint; nothing is kept in the repository.
+# One call holds about 570 s. Measured training rates (one H100 or H200): standing about 3.0
+# s an episode, walking 3.2, walking_tune and walking_long 1.9, stop_tune 2.4. So standing
+# (~240 s), walking_tune (~380 s) and stop_tune (~180 s) each finish in one call. walking
+# (300 episodes, ~1,000 s) and walking_long (600 episodes, ~1,150 s) do not: one call ends
+# them at the episode its time reached, exported there, and they reach their tables only
+# over two or three calls, each carrying runs/gpu_NAME/ back (unpacked from the last call's
+# runs.tgz): a carried run folder goes on from its checkpoint. Nothing is kept in the
+# repository.
 #
-# Inside the call a run still going when its time is up is stopped (its checkpoint stays,
-# every 5 episodes) and resumed to finish at the episode it reached (`--resume --episodes
-# N`: the export, the region, summary.json), for which FINISH seconds are kept back. Writes
-# a log per run, a progress line every 30 s and runs.tgz (runs/gpu_NAME/ of each run) under
-# $OUT. One run at a time: three runs sharing one H100 ran at 2,400 trials/s in all, where
-# one alone runs about 2,660.
+# Inside the call a run still going when its time is up is stopped (its last checkpoint
+# stays) and resumed to finish at the episode it reached (`--resume --episodes N`: the
+# export, the region, summary.json), for which FINISH seconds are kept back. Writes a log
+# per run, a progress line every 30 s and runs.tgz (runs/gpu_NAME/ of each run) under $OUT.
+# One run at a time: three runs sharing one H100 ran at 2,400 trials/s in all, where one
+# alone runs about 2,660.
 set -u
 S=$(date +%s)
 : "${OUT:?OUT must name a folder for the logs}"
 RUNS="standing walking walking_tune stop_tune walking_long"
 TUNE=(--set es.sigma=0.1 --set es.learning_rate=0.02)
+# Each run's validation (and so its export, the best validated table) comes at its
+# checkpoints: every 10 episodes for standing (the preset's), every 5 for the rest.
 spec() {   # NAME: sets episodes and flags, or fails for an unknown run
+    local every=(--set train.checkpoint_every=5)
     case $1 in
-        standing) episodes=80; flags=() ;;
+        standing) episodes=80; flags=(); every=() ;;
         walking) episodes=300; flags=(--set env.walk=forward) ;;
         walking_tune|walking_long)
             episodes=$([ "$1" = walking_tune ] && echo 200 || echo 600)
@@ -46,7 +51,7 @@ spec() {   # NAME: sets episodes and flags, or fails for an unknown run
                    --set 'es.learn_ws=["STOP"]' "${TUNE[@]}") ;;
         *) return 1 ;;
     esac
-    flags+=(--set train.checkpoint_every=5)
+    flags+=("${every[@]}")
 }
 [ $# -gt 0 ] || { echo "gpu_tables.sh: name the runs ($RUNS)" >&2; exit 2; }
 for name in "$@"; do

@@ -66,7 +66,9 @@ def test_the_named_runs_go_in_order_with_their_flags(tmp_path):
     for call, episodes in ((stand, "80"), (tune, "200"), (stop, "75")):
         assert call[:3] == ["experiments/train_es.py", "--preset", "gpu"]
         assert _arg(call, "--episodes") == episodes and "--resume" not in call
-        assert "train.checkpoint_every=5" in call
+    # Validated at its checkpoints: the preset's every 10 standing, every 5 the others.
+    assert "--set" not in stand
+    assert "train.checkpoint_every=5" in tune and "train.checkpoint_every=5" in stop
     assert "env.walk=forward" not in stand + stop and "env.walk=forward" in tune
     for flag in ("train.init=assets/tables/walking_and_standing.npz", "es.sigma=0.1",
                  "es.learning_rate=0.02"):
