@@ -339,9 +339,9 @@ def _policy_kind(raw, where) -> str:
 
 
 def _require(raw, version, kind, where) -> None:
-    """Every array the file's version holds, and its policy kind's."""
-    schema = SCHEMAS[version]
-    need = schema.arrays + CURRENT.kinds[kind]
+    """Every array the file's version holds, and its policy kind's (a kind of a later
+    version too: files stamped 1 hold MLPs)."""
+    need = SCHEMAS[version].arrays + CURRENT.kinds[kind]
     missing = [k for k in need if k not in raw]
     if missing:
         more = f" (and {len(missing) - 1} more)" if len(missing) > 1 else ""
