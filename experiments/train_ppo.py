@@ -31,22 +31,26 @@ metrics.jsonl (and whose snapshots are copied, when --out is another folder): on
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 
-# PPO's knobs (Brax `ppo.train` arguments); --set ppo.NAME=VALUE overrides one.
-PPO_DEFAULTS = dict(
-    num_timesteps=40_960, num_envs=32, batch_size=32, num_minibatches=4, unroll_length=10,
-    num_updates_per_batch=4, num_evals=4, num_eval_envs=32, learning_rate=3e-4,
-    entropy_cost=1e-3, discounting=0.97, reward_scaling=0.01, hidden=(32, 32), seed=0,
-    init_std=0.1)
+# The MLP's hip and step fire only past this share of their action range
+# (`recovery.mlp_deadband`): at 0 the initial policy's noise fired both on every tick.
+MLP_DEADBAND = 0.25
+# Every preset's: each episode's push drawn as the ES trials draw theirs.
+BASE = ["push.like_es=true", f"recovery.mlp_deadband={MLP_DEADBAND}"]
+# `--set` overrides of each preset (`config.PPOConfig`'s defaults are the quick one's),
+# before the user's.
 PRESETS = {
     # A 2-core CPU in minutes: 40,960 env steps (410 trials' worth).
-    "quick": {},
-    # One accelerator, the ES `gpu` preset's budget: 100 episodes x 4,104 trials x 100 ticks.
-    "gpu": dict(num_timesteps=41_040_000, num_envs=4096, batch_size=1024, num_minibatches=16,
-                unroll_length=20, num_updates_per_batch=4, num_evals=20, num_eval_envs=1024,
-                learning_rate=3e-4, hidden=(64, 64)),
+    "quick": [],
+    # One accelerator, the ES `gpu` preset's budget: 100 episodes x 4,104 trials x 100 ticks,
+    # and its physics (train.PRESETS["gpu"] runs at dt 0.004 s).
+    "gpu": ["ppo.num_timesteps=41040000", "ppo.num_envs=4096", "ppo.batch_size=1024",
+            "ppo.num_minibatches=16", "ppo.unroll_length=20", "ppo.num_updates_per_batch=4",
+            "ppo.num_evals=20", "ppo.num_eval_envs=1024", "ppo.learning_rate=3e-4",
+            "ppo.hidden=[64,64]", "sim.dt_s=0.004"],
 }
 
 
@@ -54,7 +58,7 @@ def parse_args(argv):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--preset", default="quick", help=f"one of {', '.join(PRESETS)}")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="A.B=V",
-                   help="override: ppo.NAME (PPO_DEFAULTS) or any Config field (repeatable)")
+                   help="override: ppo.NAME (config.PPOConfig) or any Config field (repeatable)")
     p.add_argument("--seed", type=int, default=None, help="PPO seed (default ppo.seed)")
     p.add_argument("--out", default=None, help="run folder (default runs/ppo_PRESET)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -67,7 +71,7 @@ def parse_args(argv):
                         "export and score as usual (--restore continues it)")
     args = p.parse_args(argv)
     from pushrec_jax import config as config_lib
-    from pushrec_jax.learn import train
+    from pushrec_jax.learn import runs
 
     try:
         if args.preset not in PRESETS:
@@ -76,97 +80,47 @@ def parse_args(argv):
         if args.time_limit is not None and not args.time_limit > 0:
             raise config_lib.ConfigError(f"--time-limit must be > 0 seconds, got "
                                          f"{args.time_limit}")
-        ppo_cfg, cfg = build_config(args.preset, args.overrides)
-        if args.seed is not None:
-            ppo_cfg["seed"] = args.seed
+        seed = [] if args.seed is None else [f"ppo.seed={args.seed}"]
+        cfg = build_config(args.preset, [*args.overrides, *seed])
         restore = None
         if args.restore is not None:
             from pushrec_jax.learn import ppo
 
-            restore = ppo.load_restore(args.restore, ppo_cfg, cfg)
-        out = train.check_out_dir(args.out or f"runs/ppo_{args.preset}")
+            restore = ppo.load_restore(args.restore, cfg)
+        out = runs.check_out_dir(args.out or f"runs/ppo_{args.preset}")
     except config_lib.ConfigError as err:
         p.exit(2, f"train_ppo: {err}\n")
     args.restored = restore
-    return args, ppo_cfg, cfg, out
-
-
-# The MLP's hip and step fire only past this share of their action range
-# (`recovery.mlp_deadband`): at 0 the initial policy's noise fired both on every tick.
-MLP_DEADBAND = 0.25
-
-# Config overrides of each preset, before the user's: the same physics as the ES preset of
-# the same name (train.PRESETS["gpu"] runs at dt 0.004 s).
-CONFIG_PRESETS = {"quick": [], "gpu": ["sim.dt_s=0.004"]}
+    return args, cfg, out
 
 
 def build_config(preset: str, overrides):
-    """(ppo dict, Config): the preset, then `ppo.*` and Config overrides; validated."""
+    """The preset's `Config` (with its `ppo` section), then the user's `--set` overrides
+    (`ppo.NAME` or any Config field); validated."""
     from pushrec_jax import config as config_lib
 
-    ppo_cfg = dict(PPO_DEFAULTS, **PRESETS[preset])
-    rest = []
+    known = [f.name for f in dataclasses.fields(config_lib.PPOConfig)]
     for o in overrides:
-        key, sep, value = o.partition("=")
+        key, sep, _ = o.partition("=")
         if not sep:
             raise config_lib.ConfigError(f"--set {o!r}: expected A.B=VALUE")
-        if key.startswith("ppo."):
-            name = key[4:]
-            if name not in PPO_DEFAULTS:
-                raise config_lib.ConfigError(f"--set {key}: unknown PPO setting (known: "
-                                             f"{', '.join(PPO_DEFAULTS)})")
-            ppo_cfg[name] = _parse_like(PPO_DEFAULTS[name], value, key)
-        else:
-            rest.append(o)
-    base = ["push.like_es=true", f"recovery.mlp_deadband={MLP_DEADBAND}"]
-    cfg = config_lib.apply_overrides(config_lib.Config(), [*base, *CONFIG_PRESETS[preset], *rest])
-    cfg = cfg.validate()
-    _check_ppo(ppo_cfg)
-    return ppo_cfg, cfg
-
-
-def _parse_like(default, text, key):
-    from pushrec_jax.config import ConfigError
-
-    try:
-        if isinstance(default, tuple):
-            v = tuple(int(x) for x in json.loads(text))
-            if not v or any(x < 1 for x in v):
-                raise ValueError
-            return v
-        return type(default)(float(text)) if isinstance(default, int) else float(text)
-    except (ValueError, TypeError, json.JSONDecodeError):
-        raise ConfigError(f"--set {key}={text}: expected {type(default).__name__}") from None
-
-
-def _check_ppo(c):
-    from pushrec_jax.config import ConfigError
-
-    for k in ("num_timesteps", "num_envs", "batch_size", "num_minibatches", "unroll_length",
-              "num_updates_per_batch", "num_evals", "num_eval_envs"):
-        if not c[k] >= 1:
-            raise ConfigError(f"ppo.{k} must be >= 1, got {c[k]}")
-    if (c["batch_size"] * c["num_minibatches"]) % c["num_envs"]:
-        raise ConfigError(f"ppo.batch_size x ppo.num_minibatches ({c['batch_size']} x "
-                          f"{c['num_minibatches']}) must be a multiple of ppo.num_envs "
-                          f"({c['num_envs']})")
-    for k in ("learning_rate", "reward_scaling", "init_std"):
-        if not c[k] > 0:
-            raise ConfigError(f"ppo.{k} must be > 0, got {c[k]}")
-    if not 0 < c["discounting"] <= 1:
-        raise ConfigError(f"ppo.discounting must be in (0, 1], got {c['discounting']}")
+        if key.startswith("ppo.") and key[4:] not in known:
+            raise config_lib.ConfigError(f"--set {key}: unknown PPO setting (known: "
+                                         f"{', '.join(known)})")
+    cfg = config_lib.apply_overrides(config_lib.Config(),
+                                     [*BASE, *PRESETS[preset], *overrides])
+    return cfg.validate()
 
 
 def main(argv=None) -> int:
-    args, ppo_cfg, cfg, out = parse_args(sys.argv[1:] if argv is None else argv)
+    args, cfg, out = parse_args(sys.argv[1:] if argv is None else argv)
     from pushrec_jax.jaxsetup import enable_compilation_cache
 
     enable_compilation_cache()
     from pushrec_jax.learn import ppo
 
-    summary = ppo.run(cfg, ppo_cfg, out, progress=not args.no_progress,
-                      figure=not args.no_figure, restore=args.restored,
-                      time_limit_s=args.time_limit)
+    summary = ppo.run(cfg, out, progress=not args.no_progress, figure=not args.no_figure,
+                      restore=args.restored, time_limit_s=args.time_limit)
     if args.json:
         print(json.dumps(summary))
     else:

@@ -1,6 +1,7 @@
 """Brax PPO on the push env: a few iterations move the policy; the MLP export round-trips;
 the NumPy runtime's MLP matches JAX; an MLP that outputs zero is the bare walk."""
 
+import dataclasses
 import json
 import subprocess
 import sys
@@ -23,9 +24,13 @@ ROOT = Path(__file__).resolve().parent.parent
 # run is computed once, not once per worker.
 pytestmark = pytest.mark.xdist_group('test_ppo')
 
-TINY = dict(num_timesteps=480, num_envs=8, batch_size=8, num_minibatches=2, unroll_length=6,
-            num_updates_per_batch=2, num_evals=3, num_eval_envs=8, learning_rate=1e-3,
-            entropy_cost=1e-3, discounting=0.97, reward_scaling=0.01, hidden=(16, 16), seed=0)
+# Brax's own initial exploration noise (ppo.BRAX_INIT_STD, without importing Brax here).
+BRAX_INIT_STD = float(np.log(2.0) + 0.001)
+TINY = config_lib.PPOConfig(
+    num_timesteps=480, num_envs=8, batch_size=8, num_minibatches=2, unroll_length=6,
+    num_updates_per_batch=2, num_evals=3, num_eval_envs=8, learning_rate=1e-3,
+    entropy_cost=1e-3, discounting=0.97, reward_scaling=0.01, hidden=(16, 16), seed=0,
+    init_std=BRAX_INIT_STD)
 
 
 PPO_ENV_SETS = ["push.like_es=true", "env.trial_s=0.4", "push.time_s=0.1",
@@ -57,7 +62,7 @@ def trained(ppo_env):
 
 def test_a_few_iterations_change_the_policy_and_its_return(trained):
     learned, make_policy, params, evals, saved = trained
-    assert len(evals) == TINY["num_evals"]
+    assert len(evals) == TINY.num_evals
     # Steps count on from the offset; Brax's params are handed over at every evaluation,
     # the last ones being what training returns.
     steps = [e["step"] for e in evals]
@@ -135,12 +140,12 @@ def test_zero_output_mlp_is_the_bare_walk(robot):
     scores its region with on the time-limit test's config (TINY's hidden layers), so that
     run, in a process of its own, loads them from JAX's persistent cache instead of
     compiling them."""
-    from pushrec_jax.learn import train
+    from pushrec_jax.learn import runs
 
     cfg = config_lib.apply_overrides(config_lib.Config(), REGION_SETS).validate()
     env = PushRecoveryEnv(cfg, robot)
-    grid = train.region_grid(cfg, env)
-    widths = (OBS_SIZE,) + TINY["hidden"] + (12,)
+    grid = runs.region_grid(cfg, env)
+    widths = (OBS_SIZE,) + TINY.hidden + (12,)
     key = jax.random.PRNGKey(1)
     w = tuple(jax.random.normal(jax.random.fold_in(key, i), (a, b)) * (i < len(widths) - 2)
               for i, (a, b) in enumerate(zip(widths[:-1], widths[1:])))
@@ -200,37 +205,42 @@ def test_restore_starts_from_the_saved_params(trained, ppo_env, tmp_path):
 
     learned, _, params, evals, saved = trained
     step = saved[-1][0]
-    ppo.save_brax_params(tmp_path / ppo.BRAX_PARAMS, step, params, TINY["hidden"])
+    ppo.save_brax_params(tmp_path / ppo.BRAX_PARAMS, step, params, TINY.hidden)
     assert not list(tmp_path.glob(".*.tmp"))
     rows = [{"step": e["step"], "wall_s": 1.0 + i} for i, e in enumerate(evals)]
     (tmp_path / "metrics.jsonl").write_text(
         "".join(json.dumps(r) + "\n" for r in rows)
         + '{"step": 99999999, "wall_s": 9}\n{"step": 1')        # a later row, a cut line
-    whole = dict(TINY, num_timesteps=step + 960)
-    r = ppo.load_restore(tmp_path, whole)
+    whole = dataclasses.replace(TINY, num_timesteps=step + 960)
+
+    def cfg_of(c, base=ppo_env.cfg):
+        return dataclasses.replace(base, ppo=c)
+
+    r = ppo.load_restore(tmp_path, cfg_of(whole))
     assert r.step == step and r.rows == rows and r.wall_s == rows[-1]["wall_s"]
     this = ppo.continued(whole, r)
-    assert this["num_timesteps"] == 960 and this["seed"] != TINY["seed"]
-    assert 2 <= this["num_evals"] <= TINY["num_evals"]
-    back, _, got = ppo.train_policy(ppo_env, dict(TINY, num_timesteps=0),
+    assert this.num_timesteps == 960 and this.seed != TINY.seed
+    assert 2 <= this.num_evals <= TINY.num_evals
+    assert ppo.continued(whole, None) is whole
+    back, _, got = ppo.train_policy(ppo_env, dataclasses.replace(TINY, num_timesteps=0),
                                     restore_params=r.params)
     for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(params)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     for a, b in zip(jax.tree.leaves(back), jax.tree.leaves(learned)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     with pytest.raises(config_lib.ConfigError, match="hidden"):
-        ppo.load_restore(tmp_path, dict(whole, hidden=(8, 8)))
+        ppo.load_restore(tmp_path, cfg_of(dataclasses.replace(whole, hidden=(8, 8))))
     with pytest.raises(config_lib.ConfigError, match="leaves none"):
-        ppo.load_restore(tmp_path, dict(whole, num_timesteps=step))
+        ppo.load_restore(tmp_path, cfg_of(dataclasses.replace(whole, num_timesteps=step)))
     # A run trained without the trigger deadband (config.json written before it existed)
     # is not continued under one: the same network would act differently.
     meta = {"config": json.loads(config_lib.to_json(ppo_env.cfg))}
     del meta["config"]["recovery"]["mlp_deadband"]
     (tmp_path / "config.json").write_text(json.dumps(meta))
     with pytest.raises(config_lib.ConfigError, match="mlp_deadband=0.0"):
-        ppo.load_restore(tmp_path, whole, ppo_env.cfg)
+        ppo.load_restore(tmp_path, cfg_of(whole))
     off = config_lib.apply_overrides(ppo_env.cfg, ["recovery.mlp_deadband=0"])
-    assert ppo.load_restore(tmp_path, whole, off).step == step
+    assert ppo.load_restore(tmp_path, cfg_of(whole, off)).step == step
 
 
 def test_training_state_is_placed_on_brax_pmap_mesh():
@@ -314,12 +324,14 @@ import sys
 import pushrec_jax
 from pushrec_jax.jaxsetup import enable_compilation_cache
 enable_compilation_cache()
+import dataclasses
 import json
 from pushrec_jax import config as config_lib
 from pushrec_jax.learn import ppo
-cfg = config_lib.apply_overrides(config_lib.Config(), json.loads(sys.argv[1])).validate()
-s = ppo.run(cfg, json.loads(sys.argv[2]), sys.argv[3], progress=False, figure=False,
-            time_limit_s=1e-3)
+cfg = config_lib.apply_overrides(config_lib.Config(), json.loads(sys.argv[1]))
+cfg = dataclasses.replace(cfg, ppo=config_lib.from_dict(config_lib.PPOConfig,
+                                                        json.loads(sys.argv[2]))).validate()
+s = ppo.run(cfg, sys.argv[3], progress=False, figure=False, time_limit_s=1e-3)
 print("SUMMARY", json.dumps(s))
 """
 
@@ -332,16 +344,17 @@ def test_time_limit_stops_at_an_evaluation_with_its_params(ppo_env, tmp_path):
     from pushrec_jax.learn import ppo
 
     sets = REGION_SETS      # its region programs: test_zero_output_mlp_is_the_bare_walk's
-    cfg = config_lib.apply_overrides(config_lib.Config(), sets).validate()
-    c = dict(TINY)     # evaluations at steps 0, 240 and 480: it stops at 240
+    c = TINY     # evaluations at steps 0, 240 and 480: it stops at 240
+    cfg = dataclasses.replace(config_lib.apply_overrides(config_lib.Config(), sets),
+                              ppo=c).validate()
     r = subprocess.run([sys.executable, "-c", TIME_LIMIT_RUN, json.dumps(sets),
-                        json.dumps(c), str(tmp_path)], capture_output=True, text=True,
-                       timeout=1200)
+                        json.dumps(config_lib.to_dict(c)), str(tmp_path)],
+                       capture_output=True, text=True, timeout=1200)
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-4000:]
     s = json.loads(r.stdout.split("SUMMARY ", 1)[1])
     rows = [json.loads(ln) for ln in (tmp_path / "metrics.jsonl").read_text().splitlines()]
     assert s["stopped_early"] is True and len(rows) == 2 and rows[0]["step"] == 0
-    assert s["env_steps"] == rows[1]["step"] < c["num_timesteps"]
+    assert s["env_steps"] == rows[1]["step"] < c.num_timesteps
     with open(tmp_path / ppo.BRAX_PARAMS, "rb") as f:
         blob = pickle.load(f)
     assert blob["step"] == rows[1]["step"]
@@ -352,4 +365,4 @@ def test_time_limit_stops_at_an_evaluation_with_its_params(ppo_env, tmp_path):
     snaps = sorted(p.name for p in (tmp_path / "snapshots").glob("*.npz"))
     assert snaps == [f"step_{r['step']:010d}.npz" for r in rows]
     # What is left of the budget is a restore away.
-    assert ppo.load_restore(tmp_path, c, cfg).step == rows[1]["step"]
+    assert ppo.load_restore(tmp_path, cfg).step == rows[1]["step"]
