@@ -98,7 +98,7 @@ def enable_compilation_cache(path: str | os.PathLike | None = None) -> Path:
     # Every program, not only the slow ones: a process sets up its env, tables and pushes
     # with hundreds of small eager programs (tens of ms each on a CPU), and every process
     # of a run (pytest workers, notebook kernels, the scripts the tests start) would
-    # compile them again. Loading one takes a few ms (docs/PERFORMANCE.md, session 30).
+    # compile them again. Loading one takes a few ms (docs/PERFORMANCE.md).
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
     if os.environ.get(COMPILE_LOG_ENV):
