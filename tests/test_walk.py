@@ -159,6 +159,40 @@ def test_step_override_from_stop_with_forced_leg(step_fn, params):
     assert out.ws == walk.STOP
 
 
+def test_a_landing_rule_passed_in_places_every_capture_step(step_fn, params):
+    """`walk_step(..., landing)`: the rule places the capture step from STOP and the one
+    retargeted in the air; the default is `plan_landing` itself."""
+    ahead = 0.03
+    ruled = jax.jit(walk.walk_step, static_argnums=(5, 6))
+
+    def further(p, feet, body, support, velocity, inputs, use_override):
+        swing_end, torso_end, zmp_point = walk.plan_landing(p, feet, body, support, velocity,
+                                                            inputs, use_override)
+        return swing_end.at[0].add(ahead), torso_end, zmp_point
+
+    inputs = walk.WalkInputs.zero()._replace(step_override=jnp.asarray(True),
+                                             step_target=jnp.asarray([0.05, 0.02]),
+                                             swing_leg=jnp.asarray(walk.LEFT))
+    stand = walk.WalkCommand.make(walk=False)
+    state = walk.initial_state(params)
+    own, _ = step_fn(params, state, stand, inputs, None, DT)
+    moved, _ = ruled(params, state, stand, inputs, None, DT, further)
+    np.testing.assert_allclose(moved.swing_end - own.swing_end, [ahead, 0.0, 0.0], atol=1e-6)
+    same, _ = ruled(params, state, stand, inputs, None, DT, walk.plan_landing)
+    for a, b in zip(jax.tree.leaves(own), jax.tree.leaves(same)):
+        np.testing.assert_array_equal(a, b)
+    # Walking, a capture step arriving in the air retargets the swing foot by the rule too.
+    walking = walk.WalkCommand.make(0.05)
+    for _ in range(8):
+        state, out = step_fn(params, state, walking, walk.WalkInputs.zero(), None, DT)
+    assert out.ws == walk.SS
+    late = inputs._replace(swing_leg=jnp.asarray(-1, jnp.int32))
+    own, _ = step_fn(params, state, walking, late, None, DT)
+    moved, _ = ruled(params, state, walking, late, None, DT, further)
+    assert bool(own.overridden) and bool(moved.overridden)
+    np.testing.assert_allclose(moved.swing_end - own.swing_end, [ahead, 0.0, 0.0], atol=1e-6)
+
+
 @pytest.mark.parametrize("field, value, words", [
     ("t_step_s", 0.0, "t_step_s must be a positive number"),
     ("t_step_s", -0.2, "t_step_s must be a positive number"),

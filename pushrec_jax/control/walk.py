@@ -17,6 +17,13 @@ override of the next footstep (the capture step, also from STOP), a forced swing
 swing leg's servo gain, hip joint offsets (θ_target of the hip strategy) and torso / foot
 orientation corrections. `WalkInputs.zero()` is the bare walk.
 
+One tick (`walk_step`) runs the paper's steps in order: the command clamped to the limits;
+the step boundary, where the swing foot lands and the next step is planned by a landing rule
+(`plan_landing` unless another is passed in); a capture step retargeted under way; the body
+point and the reference ZMP from the LIPM; the ankle strategy's p_aux; WS; the swing foot's
+path; the joint targets (IK of both soles, servo-sag offsets, hip strategy, gyro stabiliser,
+arms).
+
 Frames: the walk frame is the walk's own odometry on the floor (x forward, y left at start);
 the body point is the LIPM variable; the torso origin sits at body point + the standing
 offset read from the model, `body_height` above the floor. Everything is pure JAX on
@@ -25,6 +32,7 @@ fixed-shape arrays, so one compiled tick serves any command, p_aux or parameter 
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import NamedTuple
 
 import jax.numpy as jnp
@@ -200,8 +208,21 @@ def _mid(a, b):
     return jnp.concatenate([(a[:2] + b[:2]) / 2, (a[2:] + b[2:]) / 2])
 
 
-def _landing(p: WalkParams, feet, body, support, velocity, inputs, use_override):
-    """Swing landing pose, the body point's end pose and the support ZMP point of a step."""
+# --- footstep planning ------------------------------------------------------------------
+
+def plan_landing(p: WalkParams, feet, body, support, velocity, inputs: WalkInputs,
+                 use_override):
+    """The walk's landing rule: where a step's swing foot lands (paper Sec. III.A) and, for
+    a capture step, the landing at the capture point (eq. 6).
+
+    feet (2, 3): foot poses (x m, y m, yaw rad) at the step's start; body (3,): the body
+    point and yaw there; support: the support leg; velocity (3,): the command planned for
+    (vx m/s, vy m/s, vyaw rad/s); use_override: land at the capture point instead, the body
+    point + `inputs.step_target` (m, body frame). Returns, walk frame: the swing foot's
+    landing pose (3,), the body point's end pose (3,) (the feet's midpoint after the step)
+    and the ZMP point in the support foot (2,, m). `walk_step` takes any function of this
+    signature as its `landing` (a `LandingRule`).
+    """
     u_sup = feet[support]
     swing_left = support == RIGHT
     side = jnp.where(swing_left, 1.0, -1.0)
@@ -227,11 +248,17 @@ def _landing(p: WalkParams, feet, body, support, velocity, inputs, use_override)
     return swing_end, torso_end, zmp_point
 
 
-def _plan_step(p: WalkParams, feet, body, support, velocity, inputs, use_override, t_step):
+LandingRule = Callable[..., tuple]
+"""(p, feet, body, support, velocity, inputs, use_override) -> (swing_end, torso_end,
+zmp_point), as `plan_landing`."""
+
+
+def _plan_step(p: WalkParams, feet, body, support, velocity, inputs, use_override, t_step,
+               landing: LandingRule):
     """A new step of `t_step` s from its start: landing, body end pose, the step's ZMP and
-    LIPM solution."""
-    swing_end, torso_end, zmp_point = _landing(p, feet, body, support, velocity, inputs,
-                                               use_override)
+    LIPM solution (`lipm.step_from_phases`, `lipm.solve_torso`)."""
+    swing_end, torso_end, zmp_point = landing(p, feet, body, support, velocity, inputs,
+                                              use_override)
     step = lipm.step_from_phases(body[:2], zmp_point, torso_end[:2], t_step, p.ph1, p.ph2)
     return swing_end, torso_end, step, lipm.solve_torso(step, p.tau)
 
@@ -257,23 +284,51 @@ def _smooth(s):
     return 0.5 * (1.0 - jnp.cos(jnp.pi * s))
 
 
-def walk_step(p: WalkParams, state: WalkState, command: WalkCommand, inputs: WalkInputs,
-              obs: Observation | None, dt_s) -> tuple[WalkState, WalkOutput]:
-    """Advance the walk by one control tick of `dt_s` and return the joint targets.
+# --- one tick of the walk ---------------------------------------------------------------
 
-    `obs` (θ_IMU, θ_gyro) feeds foot levelling and the gyro stabiliser; None runs the walk
-    open loop.
+def walk_step(p: WalkParams, state: WalkState, command: WalkCommand, inputs: WalkInputs,
+              obs: Observation | None, dt_s, landing: LandingRule = plan_landing
+              ) -> tuple[WalkState, WalkOutput]:
+    """Advance the walk by one control tick of `dt_s` s and return the joint targets.
+
+    `obs` (θ_IMU, θ_gyro, encoders) feeds foot levelling and the gyro stabiliser; None runs
+    the walk open loop. `landing` places every footstep (default `plan_landing`).
     """
     if obs is None:
         obs = Observation(jnp.zeros(2), jnp.zeros(2), jnp.zeros(2), None)
-    # A command past the limits is clamped (a NaN one stops), and flagged either way.
+    velocity, clamped = clamp_command(p, command)
+    s, start = _next_step(p, state, command, inputs, velocity, dt_s, landing)
+    s = _retarget(p, s, inputs, start, landing)
+    body, zmp_ref, ph = _body_point(p, s)
+    s, body, p_aux = _ankle_strategy(p, s, body, inputs, dt_s)
+    ws = walk_state_of(p, s.active, ph)
+    swing = 1 - s.support
+    feet_now, feet_z = _swing_foot(p, s, swing, ph)
+    weight = _weight_shares(p, ws, ph, s.support)
+    q_target = _joint_targets(p, body, feet_now, feet_z, inputs, obs, ws, s.support, weight)
+    kp_scale = _kp_scales(ws, swing, s.swing_kp)
+    out = WalkOutput(q_target, kp_scale, ws, ph, s.support, zmp_ref + p_aux, body, feet_now,
+                     s.swing_end, clamped)
+    return s, out
+
+
+def clamp_command(p: WalkParams, command: WalkCommand):
+    """The velocity in force (3,: vx m/s, vy m/s, vyaw rad/s): the command clipped to the
+    walk's limits, a NaN one stopped; and whether it differed from the command (bool)."""
     asked = jnp.nan_to_num(command.velocity, nan=0.0)
     velocity = jnp.clip(asked, p.v_lo, p.v_hi)
     clamped = jnp.any(velocity != command.velocity)
+    return velocity, clamped
+
+
+def _next_step(p: WalkParams, state: WalkState, command: WalkCommand, inputs: WalkInputs,
+               velocity, dt_s, landing: LandingRule):
+    """The step boundary, `dt_s` s on: the swing foot lands when its step ends; then the
+    walk stops (after a closing step with no walk asked) or plans the next step (its support
+    leg, duration in s, landing and LIPM solution). Returns the state and whether a step
+    starts at this tick (bool)."""
     walk = command.walk
     override = inputs.step_override
-
-    # --- step boundary: land the swing foot, then stop or plan the next step -------------
     t = state.t + dt_s
     ended = state.active & (t >= state.t_step)
     landed = jnp.where(state.support == RIGHT, jnp.stack([state.swing_end, state.feet[RIGHT]]),
@@ -283,17 +338,14 @@ def walk_step(p: WalkParams, state: WalkState, command: WalkCommand, inputs: Wal
     stop_now = ended & ~walk & ~override & state.closing
     start = (ended & ~stop_now) | (~state.active & (walk | override))
     from_stop = ~state.active
-    forced = override & (inputs.swing_leg >= 0)
-    support = jnp.where(forced, 1 - inputs.swing_leg,
-                        jnp.where(from_stop, jnp.where(velocity[1] > 0, RIGHT, LEFT)
-                                  .astype(jnp.int32), 1 - state.support)).astype(jnp.int32)
+    support = _next_support(state, inputs, velocity, from_stop)
     # The first step from STOP and a closing step go nowhere: they shift the weight or bring
     # the feet together. An override step from STOP moves only by its target.
     v_plan = jnp.where(from_stop | ~walk, 0.0, velocity)
     # A capture step may be quicker than the walk's (walk.capture_t_step_s): the capture
     # point runs away as e^{t/τ}, so every 0.05 s less before touchdown is 25 % less to cover.
     t_step_new = jnp.where(override, p.capture_t_step, p.t_step)
-    plan = _plan_step(p, feet, body_now, support, v_plan, inputs, override, t_step_new)
+    plan = _plan_step(p, feet, body_now, support, v_plan, inputs, override, t_step_new, landing)
     keep = lambda new, old: jnp.where(start, new, old)  # noqa: E731
     new_state = WalkState(
         active=(state.active & ~stop_now) | start,
@@ -306,28 +358,44 @@ def walk_step(p: WalkParams, state: WalkState, command: WalkCommand, inputs: Wal
         feet=feet,
         swing_end=keep(plan[0], state.swing_end),
         torso_start=keep(body_now, jnp.where(stop_now, state.torso_end, state.torso_start)),
+        # (At a stop the end pose stays: XLA folds this select of torso_end with itself.)
         torso_end=keep(plan[1], jnp.where(stop_now, state.torso_end, state.torso_end)),
         zmp=lipm.StepZmp(*[keep(a, b) for a, b in zip(plan[2], state.zmp)]),
         coeffs=lipm.TorsoCoeffs(*[keep(a, b) for a, b in zip(plan[3], state.coeffs)]),
         velocity=velocity,
         aux_disp=state.aux_disp, aux_vel=state.aux_vel,
     )
-    # A capture step arriving before the swing foot has landed retargets it at once (the
-    # support foot, the pivot, stays down), as does a re-aimed capture step under way
-    # (`step_update`); the torso re-plans from where it is now.
-    s = new_state
+    return new_state, start
+
+
+def _next_support(state: WalkState, inputs: WalkInputs, velocity, from_stop):
+    """The next step's support leg (int32): the other leg of a forced swing leg
+    (`inputs.swing_leg`, a capture step's); from STOP the leg away from a sideways command
+    (the right one for vy > 0: the left foot leads); else the legs alternate."""
+    forced = inputs.step_override & (inputs.swing_leg >= 0)
+    return jnp.where(forced, 1 - inputs.swing_leg,
+                     jnp.where(from_stop, jnp.where(velocity[1] > 0, RIGHT, LEFT)
+                               .astype(jnp.int32), 1 - state.support)).astype(jnp.int32)
+
+
+def _retarget(p: WalkParams, s: WalkState, inputs: WalkInputs, start, landing: LandingRule
+              ) -> WalkState:
+    """A capture step arriving before the swing foot has landed retargets it at once (the
+    support foot, the pivot, stays down), as does a re-aimed capture step under way
+    (`step_update`); the body point re-plans its LIPM solution from where it is now."""
+    override = inputs.step_override
     ph_now = s.t / s.t_step
     retarget = (((override & ~s.overridden) | (inputs.step_update & s.overridden))
                 & s.active & ~start & (ph_now < p.ph2)
                 & ((inputs.swing_leg < 0) | (inputs.swing_leg == 1 - s.support)))
     x_now, _, _ = lipm.torso_at(s.t, s.zmp, s.coeffs, p.tau)
     yaw_now = s.torso_start[2] + (s.torso_end[2] - s.torso_start[2]) * ph_now
-    swing_r, torso_end_r, _ = _landing(p, s.feet, jnp.concatenate([x_now, yaw_now[None]]),
-                                       s.support, jnp.zeros(3), inputs, True)
+    swing_r, torso_end_r, _ = landing(p, s.feet, jnp.concatenate([x_now, yaw_now[None]]),
+                                      s.support, jnp.zeros(3), inputs, True)
     zmp_r = s.zmp._replace(x1=torso_end_r[:2])
     coeffs_r = lipm.solve_torso(zmp_r, p.tau, t_start=s.t, x_start=x_now)
     re = lambda new, old: jnp.where(retarget, new, old)  # noqa: E731
-    s = s._replace(
+    return s._replace(
         overridden=s.overridden | retarget,
         swing_kp=re(inputs.swing_kp_scale, s.swing_kp),
         closing=s.closing & ~retarget,
@@ -335,19 +403,28 @@ def walk_step(p: WalkParams, state: WalkState, command: WalkCommand, inputs: Wal
         torso_end=re(torso_end_r, s.torso_end),
         zmp=lipm.StepZmp(*[re(a, b) for a, b in zip(zmp_r, s.zmp)]),
         coeffs=lipm.TorsoCoeffs(*[re(a, b) for a, b in zip(coeffs_r, s.coeffs)]))
+
+
+def _body_point(p: WalkParams, s: WalkState):
+    """The body point and yaw (3,: m, m, rad, walk frame) and the reference ZMP p_ref (2,, m)
+    at this tick: the step's LIPM solution while stepping, the feet's midpoint in STOP; and
+    the step's phase ph in [0, 1) (0 in STOP)."""
     t_in = jnp.where(s.active, s.t, 0.0)
     ph = t_in / s.t_step
-
-    # --- body point: the LIPM solution, or the feet midpoint in STOP ----------------------
     x_lipm, _, _ = lipm.torso_at(t_in, s.zmp, s.coeffs, p.tau)
     yaw = s.torso_start[2] + (s.torso_end[2] - s.torso_start[2]) * ph
     mid = _mid(s.feet[LEFT], s.feet[RIGHT])
     body = jnp.where(s.active, jnp.concatenate([x_lipm, yaw[None]]), mid)
     zmp_ref = jnp.where(s.active, lipm.zmp_at(t_in, s.zmp), mid[:2])
+    return body, zmp_ref, ph
 
-    # --- ankle strategy: p_aux acts on the torso as the inertial force f = -(M g / z0) p_aux
-    # (eq. 2), i.e. an acceleration -p_aux / tau^2, relaxed back to zero by a critically
-    # damped spring so that the displacement stays bounded.
+
+def _ankle_strategy(p: WalkParams, s: WalkState, body, inputs: WalkInputs, dt_s):
+    """The ankle strategy's torso motion: p_aux (m, body frame) acts on the torso as the
+    inertial force f = -(M g / z0) p_aux (eq. 2), an acceleration -p_aux / τ² (m/s²),
+    relaxed back to zero by a critically damped spring (`aux_omega`, rad/s) so that the
+    displacement stays within `aux_limit` (m). Returns the state with the displacement and
+    its rate, the body point moved by it and p_aux in the walk frame (2,, m)."""
     p_aux = _rot2(body[2]) @ inputs.p_aux
     acc = -p_aux / p.tau**2 - 2 * p.aux_omega * s.aux_vel - p.aux_omega**2 * s.aux_disp
     aux_vel = s.aux_vel + acc * dt_s
@@ -357,33 +434,48 @@ def walk_step(p: WalkParams, state: WalkState, command: WalkCommand, inputs: Wal
     aux_vel = jnp.where(over > 1.0, 0.0, aux_vel)
     s = s._replace(aux_disp=aux_disp, aux_vel=aux_vel)
     body = body.at[:2].add(aux_disp)
+    return s, body, p_aux
 
-    # --- swing foot: from its start to its landing pose over SS, lifted, zero end speeds --
-    ws = jnp.where(s.active, jnp.where(ph < p.ph1, DS1, jnp.where(ph < p.ph2, SS, DS2)), STOP)
-    swing = 1 - s.support
+
+def walk_state_of(p: WalkParams, active, ph):
+    """WS (eq. 7) from the step's phase ph: DS1 below ph1, SS below ph2, then DS2; STOP when
+    not stepping."""
+    return jnp.where(active, jnp.where(ph < p.ph1, DS1, jnp.where(ph < p.ph2, SS, DS2)), STOP)
+
+
+def _swing_foot(p: WalkParams, s: WalkState, swing, ph):
+    """The feet at this tick: the swing foot moves from its start to its landing pose over
+    SS with zero end speeds, lifted by up to `step_height` (m). Returns the poses (2, 3: m,
+    m, rad, walk frame) and each sole's height above the floor (2,, m)."""
     sigma = jnp.clip((ph - p.ph1) / (p.ph2 - p.ph1), 0.0, 1.0)
     swing_start = s.feet[swing]
     swing_pose = swing_start + (s.swing_end - swing_start) * _smooth(sigma)
     lift = jnp.where(s.active, p.step_height * 0.5 * (1 - jnp.cos(2 * jnp.pi * sigma)), 0.0)
     feet_now = s.feet.at[swing].set(jnp.where(s.active, swing_pose, s.feet[swing]))
     feet_z = jnp.zeros(2).at[swing].set(lift)
+    return feet_now, feet_z
 
-    # Share of the weight on each foot: 1/2 each in STOP, all on the support foot in SS,
-    # shifting linearly over DS1 and DS2 as the ZMP moves.
+
+def _weight_shares(p: WalkParams, ws, ph, support):
+    """Share of the weight on each foot (2,: left, right): 1/2 each in STOP, all on the
+    support foot in SS, shifting linearly over DS1 and DS2 as the ZMP moves."""
     w_sup = jnp.where(ws == DS1, 0.5 + 0.5 * ph / p.ph1,
                       jnp.where(ws == DS2, 1.0 - 0.5 * (ph - p.ph2) / (1.0 - p.ph2), 1.0))
     w_sup = jnp.where(ws == STOP, 0.5, w_sup)
-    weight = jnp.where(s.support == LEFT, jnp.stack([w_sup, 1 - w_sup]),
-                       jnp.stack([1 - w_sup, w_sup]))
-    q_target = _joint_targets(p, body, feet_now, feet_z, inputs, obs, ws, s.support, weight)
-    kp_scale = jnp.ones(20).at[jnp.where(swing == LEFT, 0, 6) + jnp.arange(6)].set(
-        jnp.where(ws == SS, s.swing_kp, 1.0))
-    out = WalkOutput(q_target, kp_scale, ws, ph, s.support, zmp_ref + p_aux, body, feet_now,
-                     s.swing_end, clamped)
-    return s, out
+    return jnp.where(support == LEFT, jnp.stack([w_sup, 1 - w_sup]),
+                     jnp.stack([1 - w_sup, w_sup]))
 
+
+def _kp_scales(ws, swing, swing_kp):
+    """Servo gain scales (20,): the swing leg's six joints at `swing_kp` in SS, else 1."""
+    return jnp.ones(20).at[jnp.where(swing == LEFT, 0, 6) + jnp.arange(6)].set(
+        jnp.where(ws == SS, swing_kp, 1.0))
+
+
+# --- joint targets ----------------------------------------------------------------------
 
 def _load_offsets(q, sole, up, weight, p: WalkParams):
+
     """Target offsets (2, 6) that cancel each leg's servo sag under its share of the weight.
 
     The floor pushes up on foot i with its share of the weight, under the CoM's standing
@@ -420,59 +512,111 @@ def _pivot_edge(p: WalkParams, r_foot_world, min_tilt_rad=0.02):
 
 def _joint_targets(p: WalkParams, body, feet, feet_z, inputs: WalkInputs, obs: Observation, ws,
                    support, weight):
-    """IK of both soles from the walk-frame poses of torso and feet, plus the offsets."""
+    """Joint targets (20,, rad, role order): IK of both soles from the walk-frame poses of
+    torso and feet, then the servo-sag, hip and gyro offsets on the legs; the arms."""
+    r_torso, level, share = _leg_torso_frames(p, body, inputs, obs, ws, support)
+    torso_pos = _torso_position(p, body)
+    sole_pos = jnp.concatenate([feet[:, :2], feet_z[:, None]], axis=1)
+    torso_legs = _torso_per_leg(p, torso_pos, sole_pos, feet, r_torso, obs, support, level,
+                                share)
+    legs = _leg_ik(p, feet, sole_pos, torso_legs, r_torso, inputs)
+    legs = legs + _sag_offsets(p, legs, feet, sole_pos, torso_pos, r_torso, weight)
+    legs = _hip_offsets(p, legs, inputs, ws, support)
+    legs = _gyro_stabiliser(p, legs, obs, ws, support)
+    arms = _arm_targets(p, inputs)
+    return jnp.concatenate([legs.reshape(12), arms])
+
+
+def _leg_torso_frames(p: WalkParams, body, inputs: WalkInputs, obs: Observation, ws, support):
+    """The torso orientation each leg's IK works from (2, 3, 3: left, right, walk frame):
+    the plan (`torso_rpy` + `body_tilt`, rad), except that in SS the swing foot is placed for
+    the torso's measured tilt θ_IMU by `share` (2,: roll, pitch; foot levelling, paper
+    Sec. II.C), so it lands squarely and where planned; the support leg keeps the plan.
+    Returns the rotations, whether the swing foot is levelled (bool) and `share`."""
     torso_rpy = inputs.torso_rpy + jnp.stack([0.0, p.body_tilt, 0.0])
-    # The swing foot can be placed for the torso's measured tilt (foot levelling, paper
-    # Sec. II.C), so it lands squarely and where planned; the support leg keeps the plan.
     level = ws == SS
     share = jnp.maximum(p.swing_level, inputs.swing_level)
     measured = torso_rpy.at[:2].add(share * (obs.theta_imu - torso_rpy[:2]))
     rpy_legs = jnp.stack([torso_rpy, torso_rpy]).at[1 - support].set(
         jnp.where(level, measured, torso_rpy))
-    r_torso = kin.rot_z(body[2]) @ kin.rpy_to_matrix(rpy_legs)      # (2, 3, 3), per leg
+    return kin.rot_z(body[2]) @ kin.rpy_to_matrix(rpy_legs), level, share
+
+
+def _torso_position(p: WalkParams, body):
+    """The torso origin (3,, m, walk frame) the plan puts at the body point + the standing
+    offset, `body_height` above the floor."""
     torso_xy = body[:2] + _rot2(body[2]) @ p.torso_offset
-    torso_pos = jnp.concatenate([torso_xy, p.body_height[None]])
-    sole_pos = jnp.concatenate([feet[:, :2], feet_z[:, None]], axis=1)
+    return jnp.concatenate([torso_xy, p.body_height[None]])
+
+
+def _torso_per_leg(p: WalkParams, torso_pos, sole_pos, feet, r_torso, obs: Observation,
+                   support, level, share):
+    """The torso origin each leg's IK works from (2, 3, m, walk frame): the plan's, except
+    for a levelled swing foot with encoders in `obs`. A tilted robot has also carried its
+    torso away from the plan (it turned about the support foot): the levelled swing foot is
+    placed from where the torso is, found from the support foot through the support leg's
+    encoders and θ_IMU, by the largest levelling share."""
     torso_legs = jnp.stack([torso_pos, torso_pos])
-    if obs.encoders is not None:
-        # A tilted robot has also carried its torso away from the plan (it turned about the
-        # support foot): the levelled swing foot is placed from where the torso is, found
-        # from the support foot through the support leg's encoders and θ_IMU.
-        q_sup = jnp.where(support == LEFT, obs.encoders[:6], obs.encoders[6:12])
-        hip_sup = jnp.where(support == LEFT, p.leg.hip_pos[LEFT], p.leg.hip_pos[RIGHT])
-        ankle, r_foot = kin.leg_fk(q_sup, hip_sup, p.leg)
-        sole_in_torso = kin.sole_from_ankle(ankle, r_foot, p.leg)
-        r_meas = r_torso[1 - support]
-        # A tipped support foot pivots on the edge it stands on, which stays where the plan
-        # put it; the flat foot's terms cancel.
-        edge = _pivot_edge(p, r_meas @ r_foot)
-        ground = sole_pos[support] + jnp.concatenate([_rot2(feet[support, 2]) @ edge[:2],
-                                                      jnp.zeros(1)])
-        torso_est = ground - r_meas @ (sole_in_torso + r_foot @ edge)
-        w = jnp.where(level, jnp.max(share), 0.0)
-        torso_legs = torso_legs.at[1 - support].set(torso_pos + w * (torso_est - torso_pos))
+    if obs.encoders is None:
+        return torso_legs
+    q_sup = jnp.where(support == LEFT, obs.encoders[:6], obs.encoders[6:12])
+    hip_sup = jnp.where(support == LEFT, p.leg.hip_pos[LEFT], p.leg.hip_pos[RIGHT])
+    ankle, r_foot = kin.leg_fk(q_sup, hip_sup, p.leg)
+    sole_in_torso = kin.sole_from_ankle(ankle, r_foot, p.leg)
+    r_meas = r_torso[1 - support]
+    # A tipped support foot pivots on the edge it stands on, which stays where the plan put
+    # it; the flat foot's terms cancel.
+    edge = _pivot_edge(p, r_meas @ r_foot)
+    ground = sole_pos[support] + jnp.concatenate([_rot2(feet[support, 2]) @ edge[:2],
+                                                  jnp.zeros(1)])
+    torso_est = ground - r_meas @ (sole_in_torso + r_foot @ edge)
+    w = jnp.where(level, jnp.max(share), 0.0)
+    return torso_legs.at[1 - support].set(torso_pos + w * (torso_est - torso_pos))
+
+
+def _leg_ik(p: WalkParams, feet, sole_pos, torso_legs, r_torso, inputs: WalkInputs):
+    """Leg joint angles (2, 6, rad) that put each sole at `sole_pos` (2, 3, m) with its
+    foot's yaw and `inputs.foot_rpy` (rad), from each leg's torso pose (`kin.leg_ik`)."""
     r_feet = kin.rot_z(feet[:, 2]) @ kin.rpy_to_matrix(inputs.foot_rpy)
     rel_pos = jnp.einsum("lji,lj->li", r_torso, sole_pos - torso_legs)  # R_torso^T (p - p_torso)
     rel_rot = jnp.swapaxes(r_torso, -1, -2) @ r_feet
-    legs = kin.leg_ik(kin.ankle_from_sole(rel_pos, rel_rot, p.leg), rel_rot, p.leg.hip_pos, p.leg)
+    return kin.leg_ik(kin.ankle_from_sole(rel_pos, rel_rot, p.leg), rel_rot, p.leg.hip_pos, p.leg)
+
+
+def _sag_offsets(p: WalkParams, legs, feet, sole_pos, torso_pos, r_torso, weight):
+    """Target offsets (2, 6, rad) that cancel the servos' sag under each foot's share of the
+    weight, the floor pushing up under the CoM's standing offset from the sole point
+    (`_load_offsets`)."""
     up = jnp.swapaxes(r_torso, -1, -2)[:, :, 2]     # world up in each leg's torso frame
     c, s = jnp.cos(feet[:, 2]), jnp.sin(feet[:, 2])
     ox, oy = p.com_offset[0], p.com_offset[1]
     contact = sole_pos.at[:, :2].add(jnp.stack([c * ox - s * oy, s * ox + c * oy], axis=1))
     contact_rel = jnp.einsum("lji,lj->li", r_torso, contact - torso_pos)
-    legs = legs + _load_offsets(legs, contact_rel, up, weight, p)
-    # Hip strategy and hip-roll sag compensation act on the hip joints directly.
+    return _load_offsets(legs, contact_rel, up, weight, p)
+
+
+def _hip_offsets(p: WalkParams, legs, inputs: WalkInputs, ws, support):
+    """The hip strategy's offsets (`inputs.hip_offset`: pitch, roll, rad) on both hips, and
+    in SS the support hip's roll sag compensation (`hip_roll_comp`, rad)."""
     legs = legs.at[:, 2].add(inputs.hip_offset[0])
     legs = legs.at[:, 1].add(inputs.hip_offset[1])
     comp = jnp.where(ws == SS, p.hip_roll_comp, 0.0)
-    legs = legs.at[support, 1].add(jnp.where(support == LEFT, comp, -comp))
-    # Gyro stabiliser: damp the torso's pitch and roll through the support leg (in STOP, both).
+    return legs.at[support, 1].add(jnp.where(support == LEFT, comp, -comp))
+
+
+def _gyro_stabiliser(p: WalkParams, legs, obs: Observation, ws, support):
+    """Damp the torso's pitch and roll rates θ_gyro (rad/s) through the support leg's ankle
+    and hip (in STOP, both legs): `gyro_gains` (ankle pitch, ankle roll, hip pitch, hip roll,
+    rad per rad/s)."""
     rates = obs.theta_gyro[jnp.array([1, 0, 1, 0])]
     fb = p.gyro_gains * rates
     on = jnp.where(ws == STOP, jnp.ones(2), jnp.zeros(2).at[support].set(1.0))
-    legs = legs.at[:, jnp.array([4, 5, 2, 1])].add(on[:, None] * fb[None, :])
-    # Arms (optional part of the hip strategy): shoulder pitch together, roll outward.
-    arms = p.q_upper.at[jnp.array([0, 3])].add(inputs.arm_offset[0])
-    arms = arms.at[jnp.array([1, 4])].add(jnp.stack([inputs.arm_offset[1], -inputs.arm_offset[1]]))
-    return jnp.concatenate([legs.reshape(12), arms])
+    return legs.at[:, jnp.array([4, 5, 2, 1])].add(on[:, None] * fb[None, :])
 
+
+def _arm_targets(p: WalkParams, inputs: WalkInputs):
+    """Arm and head targets (8,, rad): the standing pose, the shoulders moved by
+    `inputs.arm_offset` (the optional arm part of the hip strategy): pitch together, roll
+    outward."""
+    arms = p.q_upper.at[jnp.array([0, 3])].add(inputs.arm_offset[0])
+    return arms.at[jnp.array([1, 4])].add(jnp.stack([inputs.arm_offset[1], -inputs.arm_offset[1]]))
