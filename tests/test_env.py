@@ -161,3 +161,59 @@ def test_start_states_cache_gives_the_same_env(env, robot):
                 "env.fall_penalty=3", "recovery.mlp_deadband=0.25",
                 "randomize.enabled=true"]) == key([]) == path.stem
     assert key(["walk.foot_x_m=-0.01"]) != key([]) != key(["env.walk=forward"])
+
+
+def test_rules_passed_to_the_env_reach_its_tick_and_its_trials(env):
+    """`PushRecoveryEnv(..., rules)` / `with_rules`: the walk step and the landing rule are
+    the tick's, the policy rule the trial's; rules that only pass through build the very
+    programs of the default, and a landing rule of its own moves the capture step."""
+    from pushrec_jax.control import rollout
+
+    calls = []
+
+    def own_landing(*a):
+        calls.append("landing")
+        return walk.plan_landing(*a)
+
+    def own_walk_step(*a):
+        calls.append("walk_step")
+        return walk.walk_step(*a)
+
+    carry = env.reset_with(jax.random.PRNGKey(0), jnp.zeros(2), env.push_step()).pipeline_state
+    action = policy.Action(jnp.zeros(2), jnp.zeros(2), jnp.asarray([0.05, 0.0]))
+    program = lambda e: str(jax.make_jaxpr(e.tick)(carry, action))  # noqa: E731
+    passing = env.with_rules(rollout.Rules(walk_step=own_walk_step, landing=own_landing))
+    assert passing.start_states() is env.start_states()
+    assert program(passing) == program(env) == program(env.with_rules(rollout.Rules()))
+    assert calls == ["walk_step", "landing", "landing"]   # the step boundary, the retarget
+
+    ahead = 0.03
+
+    def further(*a):
+        swing_end, torso_end, zmp_point = walk.plan_landing(*a)
+        return swing_end.at[0].add(ahead), torso_end, zmp_point
+
+    data, start = jax.tree.map(lambda x: x[0], env.start_states())
+    inputs = walk.WalkInputs.zero()._replace(step_override=jnp.asarray(True),
+                                             step_target=jnp.asarray([0.05, 0.0]),
+                                             swing_leg=jnp.asarray(walk.LEFT))
+
+    def landing_of(e):   # only the walk's part of the tick reaches the output: XLA drops MJX
+        return np.asarray(jax.jit(lambda d, loop: e._tick(
+            e.params, d, loop, e.command, inputs, jax.random.PRNGKey(0), -1, jnp.zeros(2),
+            0)[2].swing_end)(data, start.loop))
+
+    moved = env.with_rules(rollout.Rules(landing=further))
+    np.testing.assert_allclose(landing_of(moved) - landing_of(env), [ahead, 0.0, 0.0],
+                               atol=1e-6)
+
+    class Acted(Exception):
+        pass
+
+    def act(*a):
+        raise Acted
+
+    with pytest.raises(Acted):     # the trial reads the table through the env's rule
+        jax.eval_shape(lambda t: trial.run(env.with_rules(rollout.Rules(act=act)), t,
+                                           jnp.zeros(2), env.push_step()),
+                       policy.zeros(env.cfg.table))

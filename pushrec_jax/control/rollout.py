@@ -4,10 +4,15 @@ One control tick = `SimConfig.substeps` physics steps holding the walk's joint t
 MJX rollout is one jitted `lax.scan` over ticks (a scan over substeps inside); commands and
 recovery inputs are per-tick arrays, so changing them never recompiles. The MuJoCo C rollout
 runs the same jitted walk tick in a Python loop around `mujoco.mj_step`, the reference engine.
+
+`Rules` names the functions a tick is built from (the walk step, its landing rule, the
+table policy) and whether a scan starts from a batched carry; its defaults are the
+controller this package ships, and a probe passes its own variants in.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import NamedTuple
 
 import jax
@@ -16,9 +21,33 @@ import mujoco
 import numpy as np
 
 from pushrec_jax.config import Config
-from pushrec_jax.control import walk
+from pushrec_jax.control import policy, walk
 from pushrec_jax.sim import physics, sensors
 from pushrec_jax.sim.robot import Robot
+
+
+class Rules(NamedTuple):
+    """The rules a closed-loop tick and a trial are built from; the defaults are the
+    package's controller. A probe passes variants in (experiments/analysis/step_reach.py:
+    a crossover landing, a forced first step). Hashable and static: functions compare by
+    identity, so a jit over an env holding the same `Rules` keeps its cache, and the
+    default builds the same programs as no `Rules` at all."""
+
+    # (p, state, command, inputs, obs, dt_s, landing) -> (WalkState, WalkOutput)
+    walk_step: Callable = walk.walk_step
+    # (p, feet, body, support, velocity, inputs, use_override) -> (swing_end, torso_end,
+    # zmp_point): where each footstep lands (`walk.plan_landing`, `walk.LandingRule`)
+    landing: Callable = walk.plan_landing
+    # (spec, rec, params, obs, ws, ps_hip, ps_step) -> policy.Action: the table policy π(Ŝ)
+    act: Callable = policy.act
+    # A scan starts from a carry batched like its inputs (`batched_like`); False: as it
+    # comes (one more trace of the tick per vmap level, experiments/perf/trace_time.py)
+    batched_carry: bool = True
+
+    def start_carry(self, tree, *refs):
+        """`tree` as a scan's initial carry: `batched_like(tree, *refs)`, or `tree` itself
+        when `batched_carry` is off."""
+        return batched_like(tree, *refs) if self.batched_carry else tree
 
 
 class Trace(NamedTuple):
@@ -77,13 +106,14 @@ def start_loop(robot: Robot, cfg: Config, params, data, pipe_length: int | None 
     return Loop(wstate, sstate, obs, reading)
 
 
-def make_tick(robot: Robot, cfg: Config):
+def make_tick(robot: Robot, cfg: Config, rules: Rules = Rules()):
     """One control tick on MJX: walk (from the latest observation) -> substeps -> sensors.
 
     tick(params, data, loop, command, inputs, key, push_step, impulse_ns, step0,
          variation=None) -> (data, loop, WalkOutput)
     The impulse lands in the physics step whose global index `step0 + i` equals `push_step`.
     `variation` (`physics.Variation`) randomises this tick's masses, friction and P gains.
+    The walk is `rules.walk_step` with `rules.landing`.
     """
     spec, nominal, sim = robot.spec, robot.mjx_model, cfg.sim
     dt_control = 1.0 / sim.control_hz
@@ -91,7 +121,8 @@ def make_tick(robot: Robot, cfg: Config):
 
     def tick(params, data, loop: Loop, command, inputs, key, push_step, impulse_ns, step0,
              variation=None):
-        wstate, out = walk.walk_step(params, loop.walk, command, inputs, loop.obs, dt_control)
+        wstate, out = rules.walk_step(params, loop.walk, command, inputs, loop.obs, dt_control,
+                                      rules.landing)
         model, kp = nominal, out.kp_scale
         if variation is not None:
             model = physics.vary_model(nominal, spec, variation)
@@ -117,11 +148,11 @@ def batched_like(tree, *refs):
     value and again for every carry the body's outputs batch further, until nothing
     changes. A trial's initial state is only partly batched (its tick counter, fall flag
     and recovery state start as constants; nothing starts batched over the tables), and a
-    walk starts from one standing robot, so each vmap level traced the whole MJX tick
+    walk starts from one standing robot, so each vmap level would trace the whole MJX tick
     twice. Selecting each leaf against itself under a condition batched like `refs`
-    batches it from the start: one trace per level (a tables x pushes trial program traced
-    in 10-12 s instead of 15-18 s on this CPU, session 28). `where(c, x, x)` is `x`
-    whatever `c` is, and XLA folds the select away."""
+    batches it from the start: one trace per level (a tables x pushes trial program traces
+    in 10-12 s instead of 15-18 s on a 2-core CPU: experiments/perf/trace_time.py).
+    `where(c, x, x)` is `x` whatever `c` is, and XLA folds the select away."""
     c = jnp.asarray(True)
     for ref in jax.tree.leaves(refs):
         ref = jnp.asarray(ref)
@@ -135,13 +166,14 @@ def batched_like(tree, *refs):
                         tree)
 
 
-def make_mjx_rollout(robot: Robot, cfg: Config):
+def make_mjx_rollout(robot: Robot, cfg: Config, rules: Rules = Rules()):
     """Jitted (params, data, commands, inputs, key) -> (data, walk state, Trace).
 
     Starts the walk and the IMU filter from the standing robot in `data`. commands / inputs:
     `WalkCommand` / `WalkInputs` with a leading ticks axis (their length sets the horizon).
+    The tick follows `rules` (`make_tick`).
     """
-    tick = make_tick(robot, cfg)
+    tick = make_tick(robot, cfg, rules)
     no_push = jnp.zeros(2)
 
     def body(carry, xs):
@@ -154,7 +186,8 @@ def make_mjx_rollout(robot: Robot, cfg: Config):
     def rollout(params, data, commands, inputs, key):
         loop = start_loop(robot, cfg, params, data)
         keys = jax.random.split(key, commands.walk.shape[0])
-        carry0 = batched_like((params, data, loop), params, data.qpos, commands, inputs, key)
+        carry0 = rules.start_carry((params, data, loop), params, data.qpos, commands, inputs,
+                                   key)
         (_, data, loop), trace = jax.lax.scan(body, carry0, (commands, inputs, keys))
         return data, loop.walk, trace
 
@@ -173,8 +206,10 @@ def make_mjx_walks(robot: Robot, cfg: Config):
     return jax.jit(jax.vmap(lambda p, c, i: one(p, data0, c, i, key)[2], in_axes=(None, 0, 0)))
 
 
-def mujoco_rollout(robot: Robot, cfg: Config, params, commands, inputs, key=None) -> Trace:
-    """The same closed loop with MuJoCo C physics (NumPy in, NumPy out)."""
+def mujoco_rollout(robot: Robot, cfg: Config, params, commands, inputs, key=None,
+                   rules: Rules = Rules()) -> Trace:
+    """The same closed loop with MuJoCo C physics (NumPy in, NumPy out); the walk follows
+    `rules` (`make_tick`)."""
     spec, m, sim = robot.spec, robot.model, cfg.sim
     if abs(m.opt.timestep - sim.dt_s) > 1e-12:
         raise ValueError(f"model timestep {m.opt.timestep} differs from sim.dt_s {sim.dt_s}")
@@ -184,7 +219,7 @@ def mujoco_rollout(robot: Robot, cfg: Config, params, commands, inputs, key=None
 
     @jax.jit
     def walk_tick(params, wstate, obs, command, inputs):
-        return walk.walk_step(params, wstate, command, inputs, obs, dt_control)
+        return rules.walk_step(params, wstate, command, inputs, obs, dt_control, rules.landing)
 
     @jax.jit
     def sense(params, sstate, sensordata, support, key):

@@ -13,6 +13,10 @@
 
 The carried state lives in `State.pipeline_state` as an `EnvCarry`, so Brax's auto-reset
 restores all of it, not only the physics.
+
+The env holds the `rollout.Rules` its ticks and trials follow (the walk step, its landing
+rule, the table policy; default: the package's controller). The start states settle under
+the default walk whatever the rules: they carry no push and no recovery input.
 """
 
 from __future__ import annotations
@@ -89,7 +93,8 @@ def scale_action(cfg: Config, a) -> policy.Action:
 class PushRecoveryEnv(Env):
     """A push trial on MJX; see the module docstring."""
 
-    def __init__(self, cfg: Config | None = None, robot: robot_lib.Robot | None = None):
+    def __init__(self, cfg: Config | None = None, robot: robot_lib.Robot | None = None,
+                 rules: rollout.Rules | None = None):
         self.cfg = (cfg or Config()).validate()
         self.robot = robot or robot_lib.load(dt_s=self.cfg.sim.dt_s)
         self.spec = self.robot.spec
@@ -97,7 +102,8 @@ class PushRecoveryEnv(Env):
         self.dt = 1.0 / self.cfg.sim.control_hz
         self.substeps = self.cfg.sim.substeps
         self.n_ticks = int(round(self.cfg.env.trial_s / self.dt))
-        self._tick = rollout.make_tick(self.robot, self.cfg)
+        self.rules = rollout.Rules() if rules is None else rules
+        self._tick = rollout.make_tick(self.robot, self.cfg, self.rules)
         vx = self.cfg.env.walk_vx if self.cfg.env.walk == "forward" else 0.0
         self.command = walk.WalkCommand.make(vx, 0.0, 0.0, self.cfg.env.walk != "stop")
         # z0 of eq. 10: the standing CoM height.
@@ -121,6 +127,16 @@ class PushRecoveryEnv(Env):
 
         rec = dataclasses.replace(self.cfg.recovery, mlp_deadband=float(deadband))
         return self._with_cfg(dataclasses.replace(self.cfg, recovery=rec))
+
+    def with_rules(self, rules: rollout.Rules) -> "PushRecoveryEnv":
+        """This env (model, start states) with its ticks and trials following `rules`: the
+        start states settle under the default walk, so nothing is rebuilt. Cheap enough to
+        call inside a traced function (a rule closing over traced numbers)."""
+
+        other = copy.copy(self)
+        other.rules = rules
+        other._tick = rollout.make_tick(self.robot, self.cfg, rules)
+        return other
 
     def _with_cfg(self, cfg) -> "PushRecoveryEnv":
         """A shallow copy (model, start states shared) under `cfg`, which must not change
@@ -231,7 +247,7 @@ class PushRecoveryEnv(Env):
                                        loop.walk, carry.ws, self.dt,
                                        recovery.falling_y(loop.obs, self.params.tau))
         key, sub = jax.random.split(carry.key)
-        # Nominal trials skip the model edit altogether (the same program as before).
+        # Nominal trials skip the model edit altogether.
         variation = carry.variation if self.cfg.randomize.enabled else None
         data, new_loop, out = self._tick(self.params, carry.data, loop, self.command, inputs,
                                          sub, carry.push_step, carry.impulse,
@@ -262,7 +278,7 @@ class PushRecoveryEnv(Env):
         data0 = physics.mjx_stand_data(self.robot)
         loop0 = rollout.start_loop(self.robot, self.cfg, self.params, data0,
                                    sensors.MAX_LATENCY_TICKS)
-        tick = jax.jit(self._tick)
+        tick = jax.jit(rollout.make_tick(self.robot, self.cfg))     # the default walk
         zero = walk.WalkInputs.zero()
         # Committed to the device from the first call: the tick's outputs are, and a first
         # call on uncommitted inputs would compile the tick a second time (30 s on a CPU).

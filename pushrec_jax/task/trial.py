@@ -7,8 +7,9 @@
   that gives the largest impulse survived per direction and the region's area.
 
 A trial runs the table policy in closed loop: each tick the high-level controller maps the
-latest observation and the walk / strategy phases to A (`policy.act`), the recovery
-controllers and the walk turn A into joint targets, MJX steps the physics. Its fitness is
+latest observation and the walk / strategy phases to A (`policy.act`, or the env's
+`rules.act`), the recovery controllers and the walk turn A into joint targets, MJX steps the
+physics. Its fitness is
 -(mean R over the trial) - fall_penalty * fell, higher is better (DESIGN: fitness sign).
 """
 
@@ -22,7 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import PartitionSpec as P
 
-from pushrec_jax.control import mlp, policy, recovery, rollout
+from pushrec_jax.control import mlp, policy, recovery
 from pushrec_jax.task.env import PushRecoveryEnv, observation, scale_action
 
 
@@ -67,7 +68,8 @@ def run(env: PushRecoveryEnv, params, impulse_ns, push_step,
     """One trial (traceable: vmap it over params and pushes). `params` is a table
     (`policy.TableParams`) or an MLP (`mlp.MLPPolicy`, deterministic). With no `variation`
     given, the trial's physics (`randomize.enabled`) and its sensor lag
-    (`sensors.latency_max_ticks`) are drawn from `key`, else nominal."""
+    (`sensors.latency_max_ticks`) are drawn from `key`, else nominal. The table is read by
+    `env.rules.act` and the scan starts from `env.rules.start_carry`."""
     cfg = env.cfg
     key = jax.random.PRNGKey(0) if key is None else key
     if variation is None:
@@ -85,7 +87,7 @@ def run(env: PushRecoveryEnv, params, impulse_ns, push_step,
         else:
             lookup = (c.loop.obs, c.ws, recovery.ps_hip(c.recovery),
                       c.recovery.ps_step.astype(jnp.int32))
-            action = policy.act(cfg.table, cfg.recovery, params, *lookup)
+            action = env.rules.act(cfg.table, cfg.recovery, params, *lookup)
             cells = policy.cells_looked_up(cfg.table, *lookup)
         new, reward = env.tick(c, action)
         alive = ~c.fallen
@@ -101,8 +103,8 @@ def run(env: PushRecoveryEnv, params, impulse_ns, push_step,
                          new.loop.walk.overridden & new.loop.walk.active, d.qpos, cells)
         return new, row
 
-    carry0 = rollout.batched_like(state.pipeline_state, params, impulse_ns, push_step,
-                                  phase_index, key)
+    carry0 = env.rules.start_carry(state.pipeline_state, params, impulse_ns, push_step,
+                                   phase_index, key)
     final, trace = jax.lax.scan(body, carry0, None, length=env.n_ticks)
     alive = ~jnp.concatenate([jnp.zeros(1, bool), trace.fallen[:-1]])
     mean_r = jnp.sum(trace.r) / jnp.maximum(jnp.sum(alive), 1)
