@@ -1,4 +1,5 @@
-"""experiments/analysis/step_reach.py: its crossover landing rule (no physics) and its bad input."""
+"""experiments/analysis/step_reach.py: its crossover landing rule, the rules it hands the env
+and its forced first step (no physics), and its bad input."""
 
 import jax.numpy as jnp
 import numpy as np
@@ -6,7 +7,7 @@ import pytest
 from conftest import load_script
 
 from pushrec_jax.config import WalkConfig
-from pushrec_jax.control import walk
+from pushrec_jax.control import policy, rollout, walk
 
 
 @pytest.fixture(scope="module")
@@ -33,29 +34,53 @@ def test_crossover_lands_the_free_foot_across_the_loaded_one(probe, spec):
     assert float(swing[1]) - left_y >= 0.09 - 1e-6
     assert float(torso_end[1]) == pytest.approx(0.5 * (left_y + float(swing[1])), abs=1e-6)
     # The walk's own rule keeps the right foot on its side (min width from the left foot).
-    own, _, _ = _land(walk._landing, p, 0.10)
+    own, _, _ = _land(walk.plan_landing, p, 0.10)
     assert float(own[1]) <= left_y - 0.07 + 1e-6
     # Far across, the width is capped; a capture point short of the trigger, or a step
     # toward the free foot's own side, lands as the walk's rule has it.
     far, _, _ = _land(cross, p, 0.5)
     assert float(far[1]) - left_y == pytest.approx(0.18, abs=1e-6)
     for y in (0.06, -0.05):
-        np.testing.assert_allclose(_land(cross, p, y)[0], _land(walk._landing, p, y)[0])
+        np.testing.assert_allclose(_land(cross, p, y)[0], _land(walk.plan_landing, p, y)[0])
 
 
-def test_rules_are_swapped_only_inside_their_block(probe):
+def test_each_variant_is_handed_to_the_env_as_rules(probe):
     import types
 
-    own = walk._landing, walk.walk_step
-    args = types.SimpleNamespace(clear=0.09, max_width=0.18, trigger=0.03, hold=True)
-    with probe._Rules("crossover", args):
-        assert walk._landing is not own[0] and walk.walk_step is not own[1]
-    assert (walk._landing, walk.walk_step) == own
-    with probe._Rules("capture", args):
-        assert (walk._landing, walk.walk_step) == own
-    with pytest.raises(RuntimeError), probe._Rules("crossover", args):
-        raise RuntimeError("a failed compile")
-    assert (walk._landing, walk.walk_step) == own
+    own = walk.plan_landing, walk.walk_step, policy.act
+    args = types.SimpleNamespace(clear=0.09, max_width=0.18, trigger=0.03, hold=False)
+    assert probe.rules_for("capture", args) == rollout.Rules()
+    cross = probe.rules_for("crossover", args)
+    assert cross.landing is not walk.plan_landing and cross.walk_step is walk.walk_step
+    held = probe.rules_for("crossover", types.SimpleNamespace(**{**vars(args), "hold": True}))
+    assert held.walk_step is probe.holding_walk_step and held.act is policy.act
+    hash(held)      # static: a jit over an env holding it can key on it
+    # Nothing in the package was touched.
+    assert (walk.plan_landing, walk.walk_step, policy.act) == own
+
+
+def test_holding_walk_step_stops_in_the_crossed_stance(probe, spec):
+    """A capture step across the loaded foot ends in STOP (closing set); the walk's own step,
+    or a capture step on the free foot's own side, closes as the walk does."""
+    p = walk.walk_params(WalkConfig(), spec)
+    cross = probe.crossover_landing(clear_m=0.09, max_width_m=0.18, trigger_m=0.03)
+    stand = walk.WalkCommand.make(walk=False)
+
+    def first_tick(step, landing, target_y):
+        # The right foot swings (forced), the left one loaded: +y is across it.
+        inputs = walk.WalkInputs.zero()._replace(
+            step_override=jnp.asarray(True), step_target=jnp.array([0.0, target_y]),
+            swing_leg=jnp.asarray(walk.RIGHT, jnp.int32))
+        return step(p, walk.initial_state(p), stand, inputs, None, 0.02, landing)[0]
+
+    crossed = first_tick(probe.holding_walk_step, cross, 0.10)
+    assert bool(crossed.overridden) and bool(crossed.closing)
+    assert float(crossed.swing_end[1]) > float(p.foot_y)            # across the left foot
+    plain = first_tick(walk.walk_step, cross, 0.10)
+    assert not bool(plain.closing)
+    np.testing.assert_array_equal(plain.swing_end, crossed.swing_end)
+    own_side = first_tick(probe.holding_walk_step, cross, -0.05)
+    assert not bool(own_side.closing)
 
 
 def _action(x_capture):
@@ -80,16 +105,18 @@ def test_first_step_replaces_only_the_step_fired_from_stop(probe):
         np.testing.assert_allclose(out.x_capture, x)
 
 
-def test_first_step_is_swapped_only_inside_its_block(probe):
-    from pushrec_jax.control import policy
+def test_no_script_assigns_to_the_package():
+    """Probes pass their variants in: no script of experiments/ rebinds a package name."""
+    import re
+    from pathlib import Path
 
-    own = policy.act
-    with probe._FirstStep(0.1):
-        assert policy.act is not own
-    assert policy.act is own
-    with pytest.raises(RuntimeError), probe._FirstStep(0.1):
-        raise RuntimeError("a failed compile")
-    assert policy.act is own
+    root = Path(__file__).resolve().parent.parent / "experiments"
+    pattern = re.compile(r"^\s*(walk|policy|rollout|recovery|trial|env|env_lib|lipm|physics|"
+                         r"sensors|kinematics|kin)\.\w+\s*=[^=]|setattr\(", re.M)
+    hits = [f"{path.relative_to(root)}: {m.group(0).strip()}"
+            for path in sorted(root.rglob("*.py"))
+            for m in pattern.finditer(path.read_text())]
+    assert not hits, hits
 
 
 @pytest.mark.parametrize("argv, message", [

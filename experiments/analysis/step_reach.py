@@ -21,8 +21,8 @@ landing: when the capture point lies beyond the support foot's centre by more th
 crossing foot passes through the other one: the crossover figure is an upper bound on what
 the robot could do, not a controller for it. After a capture step the walk takes a closing
 step, which here un-crosses the feet; with `--hold` a crossover step ends in STOP instead,
-the feet left crossed. The landing rule (`walk._landing`) and, with `--hold`, the closing
-flag (`walk.walk_step`) are swapped in this process only; nothing else changes.
+the feet left crossed. The probe hands the env its landing rule and, with `--hold`, its walk
+step (`rollout.Rules`); nothing else changes.
 
 `sagittal` sweeps the table's sagittal step entries (deadband, punch, gain, saturation of the
 gyro input; the other entries as the default table) at 0 and 180 degrees, one compile for
@@ -30,9 +30,9 @@ the whole sweep (the tables are the candidate axis of `trial.evaluate`). With
 `--first-step C,C` it pushes the table as it is instead, once with its own steps and once
 for each C with its **first capture step forced**: the step the table fires from STOP lands
 C m ahead of the body point along the push (behind it for a push from ahead), whatever
-x_capture the table asked for; its lateral part and every later step are the table's. The
-table's own x_capture is still capped at `recovery.x_capture_max_m`; C is not. One compile
-for all of it. `--trace J` pushes J N·s from the first direction under each of those step
+x_capture the table asked for; its lateral part and every later step are the table's (the
+env's policy rule, `rollout.Rules.act`, wraps the table's). The table's own x_capture is
+still capped at `recovery.x_capture_max_m`; C is not. One compile for all of it. `--trace J` pushes J N·s from the first direction under each of those step
 rules and prints the path of both soles, their pitch and the torso's (from the trial's qpos,
 MuJoCo C kinematics), the planned landing and ξ_x, tick by tick (`--figure`: drawn).
 """
@@ -148,12 +148,13 @@ def own_side_offset(support_pose, point, support):
 
 
 def crossover_landing(clear_m, max_width_m, trigger_m):
-    """`walk._landing` with a crossover capture step (module docstring)."""
+    """`walk.plan_landing` with a crossover capture step (module docstring): a
+    `walk.LandingRule`."""
     import jax.numpy as jnp
 
     from pushrec_jax.control import walk
 
-    own = walk._landing
+    own = walk.plan_landing
 
     def landing(p, feet, body, support, velocity, inputs, use_override):
         swing_end, torso_end, zmp_point = own(p, feet, body, support, velocity, inputs,
@@ -175,41 +176,27 @@ def crossover_landing(clear_m, max_width_m, trigger_m):
     return landing
 
 
-def holding_walk_step():
+def holding_walk_step(p, state, command, inputs, obs, dt_s, landing):
     """`walk.walk_step` that ends a capture step landing across the support foot in STOP."""
     from pushrec_jax.control import walk
 
-    own = walk.walk_step
-
-    def walk_step(p, state, command, inputs, obs, dt_s):
-        s, out = own(p, state, command, inputs, obs, dt_s)
-        beside = own_side_offset(s.feet[s.support], s.swing_end[:2], s.support)[0]
-        crossed = s.active & s.overridden & (beside < 0.0)
-        return s._replace(closing=s.closing | crossed), out
-
-    return walk_step
+    s, out = walk.walk_step(p, state, command, inputs, obs, dt_s, landing)
+    beside = own_side_offset(s.feet[s.support], s.swing_end[:2], s.support)[0]
+    crossed = s.active & s.overridden & (beside < 0.0)
+    return s._replace(closing=s.closing | crossed), out
 
 
-class _Rules:
-    """The landing rule (and with `hold` the closing flag) of one variant, while in `with`."""
+def rules_for(variant, args):
+    """The env's rules for one variant: "capture" the walk's own, "crossover" its landing
+    rule (and with `--hold` the walk step that stops in the crossed stance)."""
+    from pushrec_jax.control import rollout
 
-    def __init__(self, variant, args):
-        self.variant, self.args = variant, args
-
-    def __enter__(self):
-        from pushrec_jax.control import walk
-
-        self.own = walk._landing, walk.walk_step
-        if self.variant == "crossover":
-            walk._landing = crossover_landing(self.args.clear, self.args.max_width,
-                                              self.args.trigger)
-            if self.args.hold:
-                walk.walk_step = holding_walk_step()
-
-    def __exit__(self, *exc):
-        from pushrec_jax.control import walk
-
-        walk._landing, walk.walk_step = self.own
+    if variant == "capture":
+        return rollout.Rules()
+    landing = crossover_landing(args.clear, args.max_width, args.trigger)
+    if args.hold:
+        return rollout.Rules(walk_step=holding_walk_step, landing=landing)
+    return rollout.Rules(landing=landing)
 
 
 def pushes_for(env, directions):
@@ -236,14 +223,14 @@ def run_lateral(args, cfg):
     from pushrec_jax.task.env import PushRecoveryEnv
 
     out, pattern = {}, {}
+    base = PushRecoveryEnv(cfg)
     for variant in ("capture", "crossover"):
-        with _Rules(variant, args):
-            env = PushRecoveryEnv(cfg)
-            table = the_table(args, env)
-            batch = jax.tree.map(lambda x: x[None], table)
-            res = jax.jit(lambda p, q: trial.evaluate(env, p, q))(
-                batch, pushes_for(env, args.directions))
-            fell = np.asarray(res.fell)[0].reshape(len(args.directions), len(MAGNITUDES))
+        env = base.with_rules(rules_for(variant, args))
+        table = the_table(args, env)
+        batch = jax.tree.map(lambda x: x[None], table)
+        res = jax.jit(lambda p, q: trial.evaluate(env, p, q))(
+            batch, pushes_for(env, args.directions))
+        fell = np.asarray(res.fell)[0].reshape(len(args.directions), len(MAGNITUDES))
         names = [str(d) for d in args.directions]
         out[variant] = dict(zip(names, largest(fell)))
         # Every magnitude, "." survived and "X" fell: a push past the first fall may stand.
@@ -264,12 +251,12 @@ def trace_lateral(args, cfg):
     from pushrec_jax.task.env import PushRecoveryEnv
 
     traces = {}
+    base = PushRecoveryEnv(cfg)
     for variant in ("capture", "crossover"):
-        with _Rules(variant, args):
-            env = PushRecoveryEnv(cfg)
-            table = the_table(args, env)
-            _, tr = jax.jit(lambda p: trial.run(env, p, jnp.asarray([0.0, args.trace]),
-                                                env.push_step()))(table)
+        env = base.with_rules(rules_for(variant, args))
+        table = the_table(args, env)
+        _, tr = jax.jit(lambda p: trial.run(env, p, jnp.asarray([0.0, args.trace]),
+                                            env.push_step()))(table)
         com, soles = np.asarray(tr.com), np.asarray(tr.soles)
         xi_y = com[:, 1] + float(env.params.tau) * np.gradient(com[:, 1], env.dt)
         rows = []
@@ -413,24 +400,6 @@ def first_step_act(own_act, landing_m):
     return act
 
 
-class _FirstStep:
-    """`policy.act` with its first capture step forced (`first_step_act`), while in `with`."""
-
-    def __init__(self, landing_m):
-        self.landing_m = landing_m
-
-    def __enter__(self):
-        from pushrec_jax.control import policy
-
-        self.own = policy.act
-        policy.act = first_step_act(self.own, self.landing_m)
-
-    def __exit__(self, *exc):
-        from pushrec_jax.control import policy
-
-        policy.act = self.own
-
-
 def _forced_trials(env, table, landing, pushes):
     """Trial results and traces of `table` against `pushes`, each trial with its own forced
     first step (`landing` (P,), m; 0 the table's own)."""
@@ -439,8 +408,8 @@ def _forced_trials(env, table, landing, pushes):
     from pushrec_jax.task import trial
 
     def one(c, impulse, push_step, phase, key):
-        with _FirstStep(c):
-            return trial.run(env, table, impulse, push_step, phase, key)
+        forced = env.with_rules(env.rules._replace(act=first_step_act(env.rules.act, c)))
+        return trial.run(forced, table, impulse, push_step, phase, key)
 
     return jax.jit(jax.vmap(one))(landing, *pushes)
 

@@ -5,9 +5,10 @@
     python experiments/perf/trace_time.py --compile --json  # and XLA's compile, and one run
 
 `trial.evaluate` (tables x pushes, standing) under one `jax.jit`, timed stage by stage in a
-fresh process. `--plain-carry` turns `rollout.batched_like` off, so the trial's scan starts
-from a partly batched carry and vmap traces its MJX tick twice per level (the code before
-session 28): run both, one after the other, to see what that costs on this machine.
+fresh process. `--plain-carry` builds the env with `rollout.Rules(batched_carry=False)`, so
+the trial's scan starts from a partly batched carry and vmap traces its MJX tick twice per
+level: run both, one after the other, to see what `rollout.batched_like` saves on this
+machine.
 """
 
 from __future__ import annotations
@@ -24,7 +25,8 @@ def parse(argv):
     p.add_argument("--pushes", type=int, default=8)
     p.add_argument("--trial-s", type=float, default=0.5)
     p.add_argument("--plain-carry", action="store_true",
-                   help="no rollout.batched_like: the scan's carry as reset leaves it")
+                   help="no rollout.batched_like: the scan's carry as reset leaves it "
+                        "(rollout.Rules.batched_carry off)")
     p.add_argument("--compile", action="store_true", help="compile and run it too")
     p.add_argument("--json", action="store_true")
     args = p.parse_args(argv)
@@ -50,11 +52,9 @@ def main(argv=None) -> int:
     from pushrec_jax.task import env as env_lib
     from pushrec_jax.task import trial
 
-    if args.plain_carry:
-        rollout.batched_like = lambda tree, *refs: tree
     cfg = config_lib.apply_overrides(config_lib.Config(), [
         f"env.trial_s={args.trial_s}", "push.time_s=0.2"]).validate()
-    env = env_lib.PushRecoveryEnv(cfg)
+    env = env_lib.PushRecoveryEnv(cfg, rules=rollout.Rules(batched_carry=not args.plain_carry))
     tables = [policy.zeros(cfg.table), policy.default_table(cfg.table)]
     batch = jax.tree.map(lambda *x: jnp.stack(x),
                          *[tables[k % 2] for k in range(args.tables)])
