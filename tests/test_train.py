@@ -31,7 +31,7 @@ TINY = ["env.walk=stop", 'es.learn=["ankle","hip","step"]',
 
 
 # A `gpu`-table export (the large table): its cells do not fit the quick preset's.
-MERGED = Path(__file__).resolve().parent.parent / "assets" / "tables" / "merged.npz"
+LARGE = Path(__file__).resolve().parent.parent / "assets" / "tables" / "walking_and_standing.npz"
 
 
 @pytest.fixture(scope="module")
@@ -281,7 +281,7 @@ def test_trainer_evaluate_runs_tables_by_pushes_in_the_episode_program(full_run,
     (["--set", "train.init=start"], "train.init must be default, zeros or a table export"),
     (["--set", "train.init=/nowhere/robot.npz"], "train.init=/nowhere/robot.npz: "
                                                  "/nowhere/robot.npz: no such file"),
-    (["--set", f"train.init={MERGED}"], "its table has cells (3, 3, 2, 4, 2, 2), this "
+    (["--set", f"train.init={LARGE}"], "its table has cells (3, 3, 2, 4, 2, 2), this "
                                         "config's (1, 1, 1, 1, 1, 1)"),
 ])
 def test_cli_bad_input_exits_2_with_one_line(argv, message, capsys):

@@ -361,6 +361,7 @@ def episode_key(seed: int, episode: int):
 
 # --- the run on disk --------------------------------------------------------------------
 
+CHECKPOINT = "checkpoint.npz"
 METRIC_FIELDS = ("episode", "fitness", "fall_rate", "fitness_mean", "fitness_best",
                  "candidate_fall_rate", "trials_per_s", "wall_s", "validation_fitness",
                  "cells_visited")
@@ -453,9 +454,6 @@ def train(cfg: Config, out: str | os.PathLike, seed: int = 0, resume: bool = Fal
     if bar is not None:
         bar.close()
     return RunResult(trainer, cfg, state, rows, time.perf_counter() - t_start, compile_s, best)
-
-
-CHECKPOINT = "checkpoint.npz"
 
 
 def _check_resume(cfg: Config, cfg_json: str, ckpt: Path | None,
