@@ -66,7 +66,8 @@ def test_bad_input_exits_2(tmp_path):
     out = _run(str(bad))
     assert out.returncode == 2 and "bad.npz" in out.stderr
     assert out.stderr.strip().count("\n") == 0
-    good = Path(__file__).resolve().parent.parent / "assets" / "tables" / "merged.npz"
+    good = (Path(__file__).resolve().parent.parent / "assets" / "tables"
+            / "walking_and_standing.npz")
     for value, message in (("0.1", "push.time_s=0.5 s must fall inside the trial"),
                            ("nan", "trial_s must be a positive number")):
         out = _run(str(good), "--trial-s", value)
