@@ -355,11 +355,12 @@ def test_es_learn_ws_holds_the_cells_of_the_other_walk_states():
 
 
 def test_a_checkpoint_from_before_a_new_config_field_still_resumes():
-    """`checkpoint.same_run` reads both configs as this code does: a field added since (here
-    es.visited_only, es.hold_off, es.learn_ws) counts at its default, which is what the older code did."""
+    """`checkpoint.same_run` reads both configs as this code does: a field or section the
+    checkpoint's config lacks (here es.visited_only, es.hold_off, es.learn_ws and the ppo
+    section) counts at its default."""
     cfg = train.preset_config("quick", TINY)
     old = json.loads(config_lib.to_json(cfg))
-    del old["es"]["visited_only"], old["es"]["hold_off"], old["es"]["learn_ws"]
+    del old["es"]["visited_only"], old["es"]["hold_off"], old["es"]["learn_ws"], old["ppo"]
     assert checkpoint.same_run(json.dumps(old), config_lib.to_json(cfg))
     changed = train.preset_config("quick", TINY + ["es.visited_only=true"])
     assert not checkpoint.same_run(json.dumps(old), config_lib.to_json(changed))
