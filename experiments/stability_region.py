@@ -76,7 +76,7 @@ def main(argv=None) -> int:
     import jax
 
     from pushrec_jax.eval import evaluate
-    from pushrec_jax.learn import train
+    from pushrec_jax.learn import runs
     from pushrec_jax.task import env as env_lib
     from pushrec_jax.task import trial
 
@@ -84,7 +84,7 @@ def main(argv=None) -> int:
     env = env_lib.PushRecoveryEnv(cfg)
     names = [table_name] + [a for a in args.against if a != table_name]
     tables = [evaluate.named_table(n, cfg.table, env.robot)[0] for n in names]
-    grid = train.region_grid(cfg, env)
+    grid = runs.region_grid(cfg, env)
     regions = trial.stability_region(env, jax.tree.map(lambda *x: jax.numpy.stack(x), *tables),
                                      grid)
     region = regions[0]

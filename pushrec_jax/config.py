@@ -114,7 +114,7 @@ class WalkConfig:
     # A capture step is quicker than a walk step: the capture point runs away from the pivot
     # as e^{t/τ}, so landing sooner needs a shorter step. Standing region of the default
     # table (16 x 8 grid to 3.2 N s): 6.25 N^2 s^2 at 0.25 s, 7.78 at 0.22, 7.29 at 0.18,
-    # 7.16 at 0.14 (docs/RECOVERY.md). None: t_step_s.
+    # 7.16 at 0.14 (docs/WALK.md, the capture step). None: t_step_s.
     capture_t_step_s: float | None = 0.22
     capture_max_step_m: float = 0.15    # capture step: at most this far ahead / behind
     capture_min_width_m: float = 0.07   # and this wide from the support foot (no crossing:
@@ -196,7 +196,7 @@ class RecoveryConfig:
     level_swing: bool = True           # step: level the swing foot with θ_IMU (Sec. II.C)
     # step: a capture step under way takes up an axis (sagittal, lateral) its latched
     # x_capture left at 0 once the table asks for it, re-aiming the foot in the air: a push's
-    # direction shows in θ_gyro a few ticks apart (docs/RECOVERY.md).
+    # direction shows in θ_gyro a few ticks apart (docs/WALK.md).
     step_add_axis: bool = True
     # A continuous policy (the MLP) never outputs an exact 0, and any nonzero θ_target or
     # x_capture fires its strategy. Below this share of the normalised action the two are 0
@@ -284,14 +284,14 @@ class ESConfig:
     impulse_max_ns: float = 2.2        # direction, at push.time_s (and any walk phase)
     # The controllers whose table entries the optimiser changes; the others keep their
     # starting values (the default table's hip is off: perturbing it away from its bound
-    # only ever turns it on, see docs/TRAINING.md).
+    # only ever turns it on, docs/FINDINGS.md: small budgets).
     learn: tuple[str, ...] = ("ankle", "hip", "step")
     # Update each table entry only from the candidates whose trials read its cell (es.py,
     # visited entries): a large table's cells that few trials reach stop drifting with noise.
     visited_only: bool = False
     # Hold the entries of every (cell, controller, channel, input) that the start table
     # leaves off (saturation 0): the optimiser tunes the strategies the start uses and
-    # never switches on a new one (docs/TRAINING.md, the quick preset).
+    # never switches on a new one (docs/FINDINGS.md: small budgets).
     hold_off: bool = False
     # The walk states WS whose table cells the optimiser changes; the cells of the others
     # keep their starting values. ["STOP"] tunes a table's standing cells and leaves its

@@ -60,7 +60,7 @@ def parse(argv):
     from pushrec_jax import config as config_lib
     from pushrec_jax.config import ConfigError
     from pushrec_jax.deploy import export
-    from pushrec_jax.learn import train
+    from pushrec_jax.learn import runs
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--params", default=START_TABLE, metavar="PATH.npz|none|default",
@@ -126,7 +126,7 @@ def parse(argv):
             if any(m + d <= 0.0 for _, m in args.pushes for d in args.ladder):
                 raise ConfigError(f"--ladder {args.ladder} takes a push to 0 N*s or below")
         if args.out is not None:
-            args.out = train.check_out_dir(args.out)
+            args.out = runs.check_out_dir(args.out)
     except (ConfigError, export.ExportError) as err:
         p.exit(2, f"push_oracle: {err}\n")
     return args, cfg, mujoco_cfg

@@ -83,13 +83,13 @@ def default_table(spec: TableSpec) -> TableParams:
     p[db, ankle, :, imu], p[gain, ankle, :, imu], p[sat, ankle, :, imu] = 0.03, 0.15, 0.02
     p[db, ankle, :, gyro], p[gain, ankle, :, gyro], p[sat, ankle, :, gyro] = 0.05, 0.02, 0.02
     # hip: off. A bang-bang torso bend (0.3 rad past 0.6 rad/s) made frontal and backward
-    # pushes fall at 0.6 N s instead of 1.0 (docs/RECOVERY.md); learning may find better.
+    # pushes fall at 0.6 N s instead of 1.0 (docs/WALK.md); learning may find better.
     # step
     p[db, step, :, gyro], p[punch, step, :, gyro], p[sat, step, :, gyro] = 1.0, 0.03, 0.15
     p[gain, step, :, gyro] = 0.05
     # Sideways the swing foot must also clear the stance width: a larger punch there lifts
     # the largest lateral push survived standing from 1.4 (the bare walk's, and 6 cm's once
-    # the step landed where planned) to 1.6 N s (docs/RECOVERY.md).
+    # the step landed where planned) to 1.6 N s (docs/WALK.md).
     p[punch, step, 1, gyro] = 0.08
     cells = spec.cells
     tile = lambda a: jnp.broadcast_to(jnp.asarray(a), cells + a.shape)  # noqa: E731
@@ -103,7 +103,7 @@ def with_stop_cells(walking: TableParams, standing: TableParams, spec: TableSpec
     A run pushed only while walking never visits its STOP cells, so the optimiser leaves
     them wherever its noise took them; a run pushed standing trains them. The other cells
     stay `walking`'s: a standing robot leaves STOP as soon as it takes a capture step, and
-    those cells were trained by walking pushes (docs/TRAINING.md, merged tables)."""
+    those cells were trained by walking pushes (docs/RESULTS.md: how each table was trained)."""
     if not spec.use_ws:
         raise ValueError("with_stop_cells: the table has no walk-state axis (table.use_ws)")
     # Cells are (imu, gyro, foot, ws, ps_hip, ps_step): WS is axis 3.

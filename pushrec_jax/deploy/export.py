@@ -1,6 +1,6 @@
 """The robot `.npz`: the trained high-level table and everything the robot needs with it.
 
-Flat named arrays, no pickle (DESIGN: export). One file holds:
+Flat named arrays, no pickle (`allow_pickle=False` on load). One file holds:
 
 | key | what |
 | --- | --- |

@@ -46,12 +46,11 @@ def named_table(name: str, spec, robot=None):
 def mlp_deadband(name: str) -> float | None:
     """The trigger deadband (`recovery.mlp_deadband`) an MLP export was trained with, to
     score it with (`PushRecoveryEnv.with_mlp_deadband`); None for a table, 'none' or
-    'default'. Exports written before the field existed were trained without one: 0."""
-
+    'default'. The loader gives schema versions without the field their 0."""
     if name in ("none", "default"):
         return None
     ex = export.load(name)
-    return float(ex.recovery.get("mlp_deadband", 0.0)) if ex.policy_kind == "mlp" else None
+    return float(ex.recovery["mlp_deadband"]) if ex.policy_kind == "mlp" else None
 
 
 def region_polygon(region: trial.Region, phase: int = 0) -> np.ndarray:

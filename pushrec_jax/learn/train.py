@@ -35,7 +35,6 @@ from pushrec_jax.config import Config, ConfigError, TableSpec
 from pushrec_jax.control import policy
 from pushrec_jax.deploy import export
 from pushrec_jax.learn import checkpoint, es, runs
-from pushrec_jax.learn.runs import check_out_dir, region_grid  # noqa: F401 (the scripts' names)
 from pushrec_jax.task import trial
 from pushrec_jax.task.env import PushRecoveryEnv
 
@@ -44,7 +43,7 @@ PRESETS: dict[str, list[str]] = {
     # optimiser, a few pushes per candidate so the comparison is not one push's luck.
     # Pushed while walking forward at 0.12 m/s, where the hand-tuned start is weakest, and
     # learning the ankle (p_aux: continuous, no threshold to cross) from it: standing, no
-    # variant beat the start at this budget (docs/TRAINING.md). Pushes in
+    # variant beat the start at this budget (docs/FINDINGS.md: small budgets). Pushes in
     # 1.0-2.0 N s; the region to 2.0 N s at 0.25 N s (no table survives more walking).
     "quick": ["es.algorithm=kohl_stone", "es.candidates=16", "es.trials=64",
               "es.sigma=0.3", "es.learning_rate=0.5", "es.impulse_min_ns=1.0",

@@ -10,7 +10,7 @@ A trial runs the table policy in closed loop: each tick the high-level controlle
 latest observation and the walk / strategy phases to A (`policy.act`, or the env's
 `rules.act`), the recovery controllers and the walk turn A into joint targets, MJX steps the
 physics. Its fitness is
--(mean R over the trial) - fall_penalty * fell, higher is better (DESIGN: fitness sign).
+-(mean R over the trial) - fall_penalty * fell, higher is better everywhere (negated once, into the optax update).
 """
 
 from __future__ import annotations
