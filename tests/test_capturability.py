@@ -312,6 +312,7 @@ def test_script_reports_bounds_measured_and_target(script, tmp_path, capsys):
     assert "shed" not in out and "shed_for_target" not in out
 
 
+@pytest.mark.slow
 def test_script_adds_the_bounds_with_the_push_shed(script, tmp_path, capsys):
     dirs = [0.0, 90.0, 180.0, 270.0]
     (tmp_path / "none.json").write_text(json.dumps(

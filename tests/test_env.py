@@ -14,7 +14,7 @@ from pushrec_jax.task import trial
 
 # One worker takes the module (pytest-xdist --dist loadgroup): its module-scoped
 # compile runs once, not once per worker.
-pytestmark = pytest.mark.xdist_group('test_env')
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group('test_env')]
 
 
 @pytest.fixture(scope="module")

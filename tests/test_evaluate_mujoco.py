@@ -6,11 +6,14 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 from conftest import load_script
 
 from pushrec_jax import config as config_lib
 from pushrec_jax.control import policy
 from pushrec_jax.deploy import export
+
+pytestmark = pytest.mark.slow
 
 SCRIPT = Path(__file__).resolve().parent.parent / "experiments" / "evaluate_mujoco.py"
 

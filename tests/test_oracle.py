@@ -17,6 +17,8 @@ from conftest import load_script
 from pushrec_jax.analysis import oracle
 from pushrec_jax.deploy import export
 
+pytestmark = pytest.mark.slow
+
 ROOT = Path(__file__).resolve().parent.parent
 
 # Three pushes over a 3-number "table" in [-2, 2]: each is survived within 0.3 of its own

@@ -43,6 +43,7 @@ def test_stands_five_seconds_mujoco_c(robot):
     _assert_stands(torso, zaxis, soles, robot.spec)
 
 
+@pytest.mark.slow
 @ON_THE_CHUNK
 def test_stands_five_seconds_mjx(robot, mjx_chunk):
     data = physics.mjx_stand_data(robot)
@@ -58,6 +59,7 @@ def test_stands_five_seconds_mjx(robot, mjx_chunk):
     assert mjx_chunk._cache_size() == 1  # called ten times, compiled once
 
 
+@pytest.mark.slow
 @ON_THE_CHUNK
 def test_mjx_agrees_with_mujoco_c_over_half_a_second(robot, mjx_chunk):
     """0.5 s with a push at 0.1 s. Tolerance: 0.1 mm on the torso, 1e-3 rad on every joint

@@ -22,7 +22,7 @@ from pushrec_jax.task.env import OBS_SIZE, PushRecoveryEnv
 ROOT = Path(__file__).resolve().parent.parent
 # One worker takes the whole module (pytest-xdist --dist loadgroup), so its module-scoped
 # run is computed once, not once per worker.
-pytestmark = pytest.mark.xdist_group('test_ppo')
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group('test_ppo')]
 
 # Brax's own initial exploration noise (ppo.BRAX_INIT_STD, without importing Brax here).
 BRAX_INIT_STD = float(np.log(2.0) + 0.001)

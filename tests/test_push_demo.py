@@ -15,6 +15,7 @@ def _run(*args):
                           timeout=300)
 
 
+@pytest.mark.slow
 def test_mujoco_engine_reports_json():
     out = _run("--engine", "mujoco", "--seconds", "1", "--impulse-ns", "0.3", "--json")
     assert out.returncode == 0, out.stderr
@@ -24,6 +25,7 @@ def test_mujoco_engine_reports_json():
     assert 0.35 < report["final_height_m"] < 0.38
 
 
+@pytest.mark.slow
 def test_big_push_falls():
     out = _run("--engine", "mujoco", "--seconds", "2", "--impulse-ns", "3", "--json")
     assert json.loads(out.stdout)["fell"] is True

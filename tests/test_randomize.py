@@ -13,6 +13,8 @@ from pushrec_jax.sim import physics
 from pushrec_jax.task import env as env_lib
 from pushrec_jax.task import trial
 
+pytestmark = pytest.mark.slow
+
 
 def test_draws_stay_in_range(robot):
     cfg = RandomizeConfig(enabled=True)

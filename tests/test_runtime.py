@@ -138,6 +138,7 @@ def recorded(robot):
     return cfg, env, table, jax.tree.map(np.asarray, (res, tr)), start
 
 
+@pytest.mark.slow
 def test_runtime_replays_recorded_trials(recorded, robot, tmp_path):
     cfg, env, table, (res, tr), start = recorded
     assert res.fired[:, 2].all() and res.fired[:, 0].all()   # the step and ankle both acted

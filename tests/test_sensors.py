@@ -83,6 +83,7 @@ def test_none_parses_back_to_a_fixed_lag():
     assert config_lib.from_json(config_lib.to_json(cfg)) == cfg
 
 
+@pytest.mark.slow
 def test_each_mjx_trial_gets_its_own_lag(robot):
     """One compiled trial program over lags 0, 1, 2 (`latency_max_ticks` = 2): in each, the
     high level's θ_gyro at tick t is the raw gyro of tick t - lag, the lag drawn from the

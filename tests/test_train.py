@@ -21,7 +21,7 @@ from pushrec_jax.task import trial
 
 # One worker takes the whole module (pytest-xdist --dist loadgroup), so its module-scoped
 # run is computed once, not once per worker.
-pytestmark = pytest.mark.xdist_group('test_train')
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group('test_train')]
 
 # Standing, every controller learned (the `quick` preset itself walks and learns the ankle).
 TINY = ["env.walk=stop", 'es.learn=["ankle","hip","step"]',

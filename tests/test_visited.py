@@ -12,7 +12,7 @@ from pushrec_jax.control import policy
 from pushrec_jax.learn import train
 
 # One worker takes the module (pytest-xdist --dist loadgroup): its episode compiles once.
-pytestmark = pytest.mark.xdist_group('test_visited')
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group('test_visited')]
 
 TABLE = [s for s in train.PRESETS["gpu"] if s.startswith("table.")]
 TINY = ["env.walk=stop", 'es.learn=["ankle","hip","step"]',

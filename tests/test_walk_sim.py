@@ -34,7 +34,7 @@ def _schedules():
 
 # One worker takes the module (pytest-xdist --dist loadgroup): its module-scoped
 # compile runs once, not once per worker.
-pytestmark = pytest.mark.xdist_group('test_walk_sim')
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group('test_walk_sim')]
 
 
 @pytest.fixture(scope="module")
