@@ -29,6 +29,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from pushrec_jax import jsonout
 from pushrec_jax.config import Config, ConfigError
 from pushrec_jax.control import policy
 from pushrec_jax.eval import evaluate
@@ -215,6 +216,6 @@ def write_summary(out: str | os.PathLike, summary: dict, regions: dict | None,
         evaluate.plot_regions(regions, out / FIGURE, title=title)
         summary["figure"] = str(out / FIGURE)
     tmp = out / f".{SUMMARY}.tmp"
-    tmp.write_text(json.dumps(summary, indent=2))
+    tmp.write_text(jsonout.dumps(summary, indent=2))
     os.replace(tmp, out / SUMMARY)
     return summary
