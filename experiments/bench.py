@@ -25,10 +25,11 @@ peak_device_bytes (None on a CPU), peak_host_rss_bytes, preset.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import time
+
+from pushrec_jax import jsonout
 
 CANDIDATES = 16   # tables per trial batch: pushes per table = size / 16
 
@@ -310,7 +311,7 @@ def main(argv=None) -> int:
     report["peak_device_bytes"] = peak_device_bytes()
     report["peak_host_rss_bytes"] = peak_host_rss_bytes()
     if args.json:
-        print(json.dumps(report))
+        print(jsonout.dumps(report))
     else:
         print_table(report)
     return 0

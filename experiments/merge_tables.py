@@ -17,9 +17,10 @@ atomically. Bad input: one line on stderr and exit code 2.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
+
+from pushrec_jax import jsonout
 
 
 def main(argv=None) -> int:
@@ -47,7 +48,7 @@ def main(argv=None) -> int:
     except OSError as err:
         p.exit(2, f"merge_tables: --out {out}: cannot be written ({err.strerror})\n")
     report = {"standing": args.standing, "walking": args.walking, "out": str(path)}
-    print(json.dumps(report) if args.json else f"wrote {path}")
+    print(jsonout.dumps(report) if args.json else f"wrote {path}")
     return 0
 
 

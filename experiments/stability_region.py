@@ -18,10 +18,11 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import sys
 import time
 from pathlib import Path
+
+from pushrec_jax import jsonout
 
 
 def parse(argv):
@@ -114,7 +115,7 @@ def main(argv=None) -> int:
     if args.figure:
         report["figure"] = args.figure
     if args.json:
-        print(json.dumps(report))
+        print(jsonout.dumps(report))
     else:
         print(f"{table_name} ({cfg.env.walk}): area {report['area_ns2']:.3f} N^2 s^2; "
               f"max impulse per direction {report['max_impulse_ns']}")

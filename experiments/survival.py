@@ -13,12 +13,12 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import sys
 
 import numpy as np
 
 from pushrec_jax import config as config_lib
+from pushrec_jax import jsonout
 
 
 def _only(controller):
@@ -99,7 +99,7 @@ def main(argv=None) -> int:
                 else (0.0 if f.any() else float(mags[-1])) for f in fell]
         report["max_survived_ns"][name] = [round(b, 3) for b in best]
     if args.json:
-        print(json.dumps(report))
+        print(jsonout.dumps(report))
     else:
         for name, best in report["max_survived_ns"].items():
             print(name, dict(zip(dirs, best)))

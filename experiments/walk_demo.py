@@ -11,7 +11,6 @@ Prints one JSON object with --json: fell, mean_vx, mean_vy (m/s, body frame), me
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 import time
@@ -19,6 +18,7 @@ import time
 import numpy as np
 
 from pushrec_jax import config as config_lib
+from pushrec_jax import jsonout
 
 
 def parse_args(argv):
@@ -82,7 +82,7 @@ def main(argv=None) -> int:
         figures.plot_walk(trace, dt, robot.spec, args.figure,
                           f"walking at vx={args.vx} m/s, {args.seconds:g} s ({args.engine})")
     if args.json:
-        print(json.dumps(report))
+        print(jsonout.dumps(report))
     else:
         for k, v in report.items():
             print(f"{k:>16}: {v}")

@@ -48,6 +48,8 @@ import sys
 import time
 from pathlib import Path
 
+from pushrec_jax import jsonout
+
 
 def parse(argv):
     from pushrec_jax import config as config_lib
@@ -204,7 +206,7 @@ def main(argv=None) -> int:
         report["figure"] = args.figure
     report["wall_s"] = round(time.perf_counter() - t0, 3)
     if args.json:
-        print(json.dumps(report))
+        print(jsonout.dumps(report))
     else:
         for name, b in {**bounds, **measured}.items():
             print(f"{name}: {b['area_ns2']:.2f} N^2 s^2, radii {b['max_impulse_ns']}")

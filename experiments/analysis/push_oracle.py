@@ -24,11 +24,12 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import os
 import sys
 import time
 from pathlib import Path
+
+from pushrec_jax import jsonout
 
 # The start of docs/FINDINGS.md's per-push searches: robot_previous.npz. The robot's table is
 # export.robot_table(); pass it as --params to start from it.
@@ -247,11 +248,11 @@ def main(argv=None) -> int:
         report["envelope_ns_mujoco"] = envelope_mujoco(rows)
     if args.out is not None:
         tmp = args.out / ".oracle.json.tmp"
-        tmp.write_text(json.dumps(report, indent=1))
+        tmp.write_text(jsonout.dumps(report, indent=1))
         os.replace(tmp, args.out / "oracle.json")
         report["out"] = str(args.out)
     if args.json:
-        print(json.dumps(report))
+        print(jsonout.dumps(report))
     else:
         for r in rows:
             c = r.get("mujoco")

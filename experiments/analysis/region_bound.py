@@ -34,12 +34,13 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
+
+from pushrec_jax import jsonout
 
 
 def floats(text: str, what: str) -> tuple[float, ...]:
@@ -242,7 +243,7 @@ def main(argv=None) -> int:
     report.update(trials=int(survived.size), wall_s=round(time.perf_counter() - t0, 1),
                   backend=jax.default_backend())
     if args.json:
-        print(json.dumps(report))
+        print(jsonout.dumps(report))
     else:
         print(f"any candidate: {report['any_ns']} -> {report['any_area_ns2']:.3f} N^2 s^2; "
               f"first fall per direction: {report['per_direction_ns']} -> "

@@ -41,11 +41,12 @@ from __future__ import annotations
 
 import argparse
 import itertools
-import json
 import math
 import sys
 import time
 from pathlib import Path
+
+from pushrec_jax import jsonout
 
 MAGNITUDES = [1.25 + 0.125 * i for i in range(13)]     # 1.25 ... 2.75 N·s
 
@@ -539,14 +540,14 @@ def main(argv=None) -> int:
     result.update(probe=args.probe, table=args.params or "default", hold=args.hold, dt_s=cfg.sim.dt_s, magnitudes_ns=MAGNITUDES,
                   wall_s=round(time.perf_counter() - t0, 1))
     if args.json:
-        print(json.dumps(result))
+        print(jsonout.dumps(result))
     elif args.trace is not None:
         for variant, rows in result["trace"].items():
             print(variant)
             for row in rows:
                 print("  ".join(f"{k} {v}" for k, v in row.items()))
     else:
-        print(json.dumps(result, indent=1))
+        print(jsonout.dumps(result, indent=1))
     return 0
 
 

@@ -27,7 +27,6 @@ offset asked for), python, numpy, machine, and jax_imported
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import platform
 import sys
@@ -40,6 +39,7 @@ ROOT = Path(__file__).resolve().parents[2]
 # On the robot the package is a copied checkout, not installed (its install pulls in JAX).
 sys.path.insert(0, str(ROOT))
 
+from pushrec_jax import jsonout  # noqa: E402  (NumPy only)
 from pushrec_jax.deploy import export as export_lib  # noqa: E402  (NumPy only)
 from pushrec_jax.deploy import runtime  # noqa: E402
 
@@ -164,7 +164,7 @@ def main(argv=None) -> int:
     args = parse(sys.argv[1:] if argv is None else argv)
     r = run(args)
     if args.json:
-        print(json.dumps(r))
+        print(jsonout.dumps(r))
     else:
         print(f"{r['params']} ({r['policy_kind']}, {r['walk']}), {r['control_hz']:g} Hz: "
               f"budget {r['budget_us']:,.0f} µs a tick")

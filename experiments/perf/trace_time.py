@@ -14,9 +14,10 @@ machine.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
+
+from pushrec_jax import jsonout
 
 
 def parse(argv):
@@ -78,7 +79,7 @@ def main(argv=None) -> int:
         out["run_s"] = round(time.perf_counter() - t, 3)
         out["fitness_mean"] = float(jnp.mean(fitness))
     if args.json:
-        print(json.dumps(out))
+        print(jsonout.dumps(out))
     else:
         print(" ".join(f"{k} {v}" for k, v in out.items()))
     return 0
