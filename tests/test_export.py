@@ -78,6 +78,10 @@ def test_each_version_loads_with_its_missing_fields_at_their_defaults(tmp_path, 
         np.testing.assert_array_equal(ex.leg_lengths, current.leg_lengths)
     else:
         assert ex.leg_hip_pos is None and ex.leg_lengths is None
+    want = current.bounds if set(export.BOUNDS) <= set(export.SCHEMAS[version].arrays) \
+        else export.DEFAULT_BOUNDS            # the full scales, ±π on the leg joints
+    for k in export.BOUNDS_UNITS:
+        np.testing.assert_array_equal(ex.bounds[k], want[k], err_msg=k)
     ctl = runtime.Controller(ex)                     # the runtime takes every version
     out = ctl.step(np.zeros(3), np.array([0.0, 0.0, 9.81]), np.zeros(20),
                    runtime.WalkPhase(0, 0, False))
@@ -151,3 +155,42 @@ def test_an_mlp_field_missing_is_named_and_the_deadband_is_checked(tmp_path):
 @pytest.mark.parametrize("path", sorted(TABLES.glob("*.npz")), ids=lambda p: p.name)
 def test_the_shipped_tables_are_at_the_current_version(path):
     assert export.load(path).schema_version == export.SCHEMA_VERSION
+
+
+def test_the_bounds_defaults_are_the_sensors_full_scale_and_a_turn():
+    d = export.DEFAULT_BOUNDS
+    np.testing.assert_allclose(d["gyro"], np.radians(2000.0))
+    np.testing.assert_allclose(d["accel"], 16 * 9.80665)
+    np.testing.assert_array_equal(d["encoder"], np.tile([-np.pi, np.pi], (12, 1)))
+
+
+@pytest.mark.parametrize("field, value, match", [
+    ("bounds_gyro_rad_s", np.full(3, -1.0), "> 0 per axis"),
+    ("bounds_accel_m_s2", np.array([1.0, np.inf, 1.0]), "finite floats of shape"),
+    ("bounds_gyro_rad_s", np.ones(2), r"finite floats of shape \(3,\)"),
+    ("bounds_encoder_rad", np.tile([1.0, -1.0], (12, 1)), "lo < hi per joint"),
+    ("bounds_encoder_rad", np.zeros((20, 2)), r"shape \(12, 2\)")])
+def test_bad_bounds_are_refused_by_name(tmp_path, field, value, match):
+    raw = _raw()
+    raw[field] = value
+    with pytest.raises(export.ExportError, match=rf"field '{field}' must be .*{match}"):
+        export.load(_write(tmp_path, raw))
+
+
+def test_a_version_6_file_without_its_bounds_is_refused(tmp_path):
+    raw = _raw()
+    raw.pop("bounds_encoder_rad")
+    with pytest.raises(export.ExportError,
+                       match=r"missing field 'bounds_encoder_rad' \(schema_version 6"):
+        export.load(_write(tmp_path, raw))
+
+
+@pytest.mark.parametrize("content", [b"schema_version = 6\n", b"", b"\x93NUMPY garbage"])
+def test_a_file_that_is_no_zip_is_not_an_export_and_pickle_is_never_advised(tmp_path, content):
+    path = tmp_path / "notes.npz"
+    path.write_bytes(content)
+    with pytest.raises(export.ExportError) as err:
+        export.load(path)
+    msg = str(err.value)
+    assert msg == "notes.npz: not an .npz export (not a zip file)"
+    assert "pickle" not in msg

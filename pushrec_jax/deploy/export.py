@@ -18,6 +18,8 @@ Flat named arrays, no pickle (`allow_pickle=False` on load). One file holds:
 | `sensors_json` | the IMU filter and the sensor model |
 | `leg_hip_pos`, `leg_lengths` | float64 (2, 3) hip points (torso frame) and (3,) thigh, shank, ankle-to-sole, m: θ_foot's FK |
 | `control_hz`, `dt_s` | control rate and physics step of training |
+| `bounds_gyro_rad_s`, `bounds_accel_m_s2` | float64 (3,): per axis, the largest magnitude of a reading the runtime believes (`reading_bounds`) |
+| `bounds_encoder_rad` | float64 (12, 2): lowest and highest leg-joint reading believed, role order (the MJCF's range widened by `ENCODER_MARGIN_RAD`) |
 | `config_json` | the whole training `Config` as JSON |
 
 The `table_*` fields belong to `policy_kind` "table", the `mlp_*` fields to "mlp"; the rest
@@ -34,8 +36,14 @@ Versions (`SCHEMAS`; `save` writes the last, `load` reads each of them):
 | 3 | `policy_kind` "mlp" and its `mlp_*` fields |
 | 4 | `recovery_json`'s `mlp_deadband` |
 | 5 | `recovery_json`'s `step_add_axis` |
+| 6 | `bounds_gyro_rad_s`, `bounds_accel_m_s2`, `bounds_encoder_rad`: the readings' physical bounds |
 
-A field a file's version lacks takes its default (`ARRAY_DEFAULTS`, `RECOVERY_DEFAULTS`);
+A file before version 6 reads with `DEFAULT_BOUNDS`: the gyro's and the accelerometer's
+full scale (`GYRO_FULL_SCALE_RAD_S`, `ACCEL_FULL_SCALE_M_S2`) and, for want of the MJCF's
+ranges, ±π on every leg joint (a joint encoder reads one turn).
+
+A field a file's version lacks takes its default (`ARRAY_DEFAULTS`, `RECOVERY_DEFAULTS`,
+`DEFAULT_BOUNDS`);
 another version number is refused, naming it. The JSON sections other than
 `recovery_json`'s keys above are the training config's (`config.from_dict` gives a key a
 section lacks its default).
@@ -88,6 +96,7 @@ class Export(NamedTuple):
     policy_kind: str = "table"
     mlp: dict | None = None   # obs_mean, obs_std, weights [(in, out)], biases [(out,)]
     schema_version: int = 0   # the file's; `save` writes SCHEMA_VERSION
+    bounds: dict | None = None   # gyro (3,), accel (3,), encoder (12, 2); see `reading_bounds`
 
     def cells(self) -> tuple[int, ...]:
         return cells(self.edges, self.use)
@@ -119,6 +128,42 @@ def robot_table(tables_dir: str | os.PathLike = TABLES_DIR) -> Path:
     if not path.is_file():
         raise ExportError(f"{manifest}: the robot table {path.name} is not there")
     return path
+
+
+# --- the readings' physical bounds (schema version 6) -----------------------------------------
+# A reading past them is no measurement of this robot: the runtime drops that tick.
+# Gyro: ±2000 deg/s (34.9 rad/s), the widest range of the MEMS gyros such robots carry; a
+# robot 0.56 m tall falling over turns at about sqrt(3 g / h) ~ 7 rad/s; MuJoCo C trials with
+# the robot's table (8 directions, 1-5 N s, standing and walking) hand the runtime at most
+# 8.3 rad/s before a fall.
+GYRO_FULL_SCALE_RAD_S = float(np.radians(2000.0))
+# Accelerometer: ±16 g, likewise; those trials read at most 4 g (39 m/s^2, a foot's impact).
+ACCEL_FULL_SCALE_M_S2 = 16.0 * 9.80665
+# Encoders: the MJCF's joint range (the servo's travel: the servo law clips its goal to it),
+# widened by this, since the model's joints are not limited and load pushes a joint past
+# its range (up to 0.07 rad, a knee, in those trials before a fall).
+ENCODER_MARGIN_RAD = 0.25
+N_LEG = 12
+DEFAULT_BOUNDS = {"gyro": np.full(3, GYRO_FULL_SCALE_RAD_S),
+                  "accel": np.full(3, ACCEL_FULL_SCALE_M_S2),
+                  "encoder": np.tile([-np.pi, np.pi], (N_LEG, 1))}
+
+
+def reading_bounds(robot) -> dict[str, np.ndarray]:
+    """The bounds `save` writes for `robot`: gyro and accelerometer per axis (a sensor's
+    `cutoff` in the MJCF where it has one, else the full scales above) and the leg
+    encoders' [lo, hi] (the MJCF's ranges ± `ENCODER_MARGIN_RAD`)."""
+    spec, m = robot.spec, robot.model
+
+    def scale(adr, full):
+        ids = [s for s in range(m.nsensor) if int(m.sensor_adr[s]) == adr]
+        cut = float(m.sensor_cutoff[ids[0]]) if ids else 0.0
+        return np.full(3, cut if cut > 0 else full)
+
+    rng = np.asarray(spec.joint_range[:N_LEG], np.float64)
+    return {"gyro": scale(spec.gyro_adr, GYRO_FULL_SCALE_RAD_S),
+            "accel": scale(spec.accel_adr, ACCEL_FULL_SCALE_M_S2),
+            "encoder": rng + np.array([-ENCODER_MARGIN_RAD, ENCODER_MARGIN_RAD])}
 
 
 def mjcf_sha256(mjcf: str | os.PathLike) -> str:
@@ -169,6 +214,7 @@ def to_arrays(cfg, robot, policy) -> dict[str, np.ndarray]:
         if a.dtype.kind == "f" and not np.all(np.isfinite(a)):
             raise ExportError(f"{n}: refusing to export non-finite values")
     com_h = robot.spec.com_height_m
+    bounds = reading_bounds(robot)
     arrays.update(
         schema_version=np.asarray(SCHEMA_VERSION, np.int32),
         policy_kind=np.asarray(kind),
@@ -189,6 +235,7 @@ def to_arrays(cfg, robot, policy) -> dict[str, np.ndarray]:
         control_hz=np.asarray(cfg.sim.control_hz, np.float32),
         dt_s=np.asarray(cfg.sim.dt_s, np.float32),
         config_json=np.asarray(config_lib.to_json(cfg)),
+        **{f"bounds_{u}": np.asarray(bounds[k], np.float64) for k, u in BOUNDS_UNITS.items()},
     )
     return arrays
 
@@ -242,6 +289,8 @@ MLP_ARRAYS = ("mlp_obs_mean", "mlp_obs_std", "mlp_n_layers")   # and mlp_w{i}, m
 RECOVERY_V1 = ("hip_reach", "hip_timeout_s", "hip_return_s", "hip_arms", "swing_kp_scale",
                "level_swing")
 SENSORS_KEYS = ("filter_tau_s",)
+BOUNDS_UNITS = {"gyro": "gyro_rad_s", "accel": "accel_m_s2", "encoder": "encoder_rad"}
+BOUNDS = tuple(f"bounds_{u}" for u in BOUNDS_UNITS.values())
 
 
 class Schema(NamedTuple):
@@ -255,7 +304,8 @@ _V2 = _V1._replace(arrays=COMMON_V1 + LEG)                  # leg geometry: θ_f
 _V3 = _V2._replace(kinds={"table": TABLE_ARRAYS, "mlp": MLP_ARRAYS})   # the PPO MLP
 _V4 = _V3._replace(recovery_keys=RECOVERY_V1 + ("mlp_deadband",))     # the MLP's trigger
 _V5 = _V4._replace(recovery_keys=_V4.recovery_keys + ("step_add_axis",))  # re-aimed steps
-SCHEMAS = {1: _V1, 2: _V2, 3: _V3, 4: _V4, 5: _V5}
+_V6 = _V5._replace(arrays=_V5.arrays + BOUNDS)              # the readings' bounds
+SCHEMAS = {1: _V1, 2: _V2, 3: _V3, 4: _V4, 5: _V5, 6: _V6}
 SCHEMA_VERSION = max(SCHEMAS)           # what `save` writes
 CURRENT = SCHEMAS[SCHEMA_VERSION]
 POLICY_KINDS = tuple(CURRENT.kinds)
@@ -301,7 +351,7 @@ def load(path: str | os.PathLike, robot=None) -> Export:
                 vals["walk_tau_s"], vals["walk_com_height_m"], vals["walk_t_step_s"],
                 sections["sensors_json"], leg_hip_pos, leg_lengths, vals["control_hz"],
                 vals["dt_s"], sections["config_json"], vals["robot_name"],
-                vals["robot_mjcf_sha256"], kind, mlp, version)
+                vals["robot_mjcf_sha256"], kind, mlp, version, _bounds(raw, where))
     if robot is not None:
         _check_robot(ex, robot, where)
     return ex
@@ -311,6 +361,10 @@ def _read_npz(path) -> dict[str, np.ndarray]:
     path = Path(path)
     if not path.is_file():
         raise ExportError(f"{path}: no such file")
+    with open(path, "rb") as f:
+        zip_magic = f.read(4) == b"PK\x03\x04"
+    if not zip_magic:     # np.load would take it for a pickle and advise allow_pickle
+        raise ExportError(f"{path.name}: not an .npz export (not a zip file)")
     try:
         with np.load(path, allow_pickle=False) as z:
             return {k: z[k] for k in z.files}
@@ -409,6 +463,25 @@ def _common_arrays(raw, where):
     if leg["leg_lengths"] is not None and np.any(leg["leg_lengths"] <= 0):
         raise ExportError(f"{where}: field 'leg_lengths' must be positive")
     return lim.astype(np.float32), leg["leg_hip_pos"], leg["leg_lengths"]
+
+
+def _bounds(raw, where) -> dict[str, np.ndarray]:
+    """The readings' bounds (`reading_bounds`); a field the file lacks at `DEFAULT_BOUNDS`.
+    Each must be finite, > 0 per axis for the rates, lo < hi for the encoders."""
+    out = {}
+    for k, u in BOUNDS_UNITS.items():
+        field = f"bounds_{u}"
+        if field not in raw:
+            out[k] = DEFAULT_BOUNDS[k].copy()
+            continue
+        a, shape = raw[field], DEFAULT_BOUNDS[k].shape
+        if a.shape != shape or a.dtype.kind != "f" or not np.all(np.isfinite(a)):
+            raise ExportError(f"{where}: field '{field}' must be finite floats of shape {shape}")
+        if (k != "encoder" and np.any(a <= 0)) or (k == "encoder" and np.any(a[:, 0] >= a[:, 1])):
+            raise ExportError(f"{where}: field '{field}' must be " + (
+                "> 0 per axis" if k != "encoder" else "[lo, hi] with lo < hi per joint"))
+        out[k] = a.astype(np.float64)
+    return out
 
 
 def _table_edges(raw, vals, where):
