@@ -152,6 +152,7 @@ def test_runtime_replays_recorded_trials(recorded, robot, tmp_path):
             phase = runtime.WalkPhase(int(tr.ws[k, t]), int(tr.support[k, t]),
                                       bool(tr.on_capture_step[k, t]))
             out = ctl.step(tr.gyro[k, t], tr.accel[k, t], tr.encoders[k, t], phase, env.dt)
+            assert out.readings_ok, (k, t)               # the bounds drop no tick of a trial
             np.testing.assert_allclose(out.theta_imu, tr.theta_imu[k, t], atol=1e-5)
             # The controller's answer to tick t is what the trial applied at tick t + 1.
             np.testing.assert_allclose(out.p_aux, tr.p_aux[k, t + 1], atol=1e-5)
@@ -177,7 +178,7 @@ def test_runtime_refuses_corrupt_and_foreign_exports(robot, tmp_path):
         runtime.Controller.load(other, robot)
 
 
-# --- readings the robot's bus can hand over: non-finite ones, and the caller's bugs ------------
+# --- readings the robot's bus can hand over: non-finite or implausible, and the caller's bugs --
 
 ROBOT_TABLE = export.robot_table()
 GRAVITY = np.array([0.0, 0.0, 9.81])
@@ -193,9 +194,16 @@ def _pushed(robot):
     return ctl
 
 
-@pytest.mark.parametrize("which", ["gyro", "accel", "leg joint"])
-@pytest.mark.parametrize("bad", [np.nan, np.inf])
-def test_a_non_finite_reading_drops_the_tick(robot, which, bad):
+# Past the robot table's bounds (export.reading_bounds): the gyro's ±2000 deg/s, the
+# accelerometer's ±16 g, the leg joints' MJCF range ± 0.25 rad (q[1], l_hip_roll: -0.5..0.9).
+GARBAGE = {"gyro": [np.nan, np.inf, -np.inf, 1e6, 1e308, -35.0],
+           "accel": [np.nan, np.inf, 160.0, -1e308],
+           "leg joint": [np.nan, -np.inf, -0.76, 1.16, 1e308]}
+CASES = [(which, bad) for which, values in GARBAGE.items() for bad in values]
+
+
+@pytest.mark.parametrize("which, bad", CASES)
+def test_a_non_finite_or_out_of_bounds_reading_drops_the_tick(robot, which, bad):
     ctl = _pushed(robot)
     gyro, accel, q = np.array([0.0, 2.0, 0.0]), GRAVITY.copy(), np.zeros(20)
     {"gyro": gyro, "accel": accel, "leg joint": q}[which][1] = bad
@@ -215,6 +223,81 @@ def test_a_non_finite_reading_drops_the_tick(robot, which, bad):
     # The next good reading is filtered from the held estimate.
     again = ctl.step(np.array([0.0, 2.0, 0.0]), GRAVITY, np.zeros(20), STAND)
     assert again.readings_ok and ctl.bad_ticks == 1 and not np.allclose(again.theta_imu, rpy)
+
+
+def test_the_bounds_are_the_exports_and_readings_at_them_pass(robot, tmp_path):
+    ctl = runtime.Controller.load(ROBOT_TABLE, robot)
+    b = export.reading_bounds(robot)
+    cfg = config_lib.Config()
+    saved = export.load(export.save(tmp_path / "p.npz", cfg, robot, policy.default_table(cfg.table)))
+    for k in b:                                                 # save writes them; the
+        np.testing.assert_array_equal(saved.bounds[k], b[k])    # robot's table has them
+        np.testing.assert_array_equal(export.load(ROBOT_TABLE).bounds[k], b[k])
+    np.testing.assert_array_equal(ctl.gyro_max, b["gyro"])
+    np.testing.assert_array_equal(np.stack([ctl.encoder_lo, ctl.encoder_hi], -1), b["encoder"])
+    assert ctl.gyro_max[0] == pytest.approx(np.radians(2000.0))
+    assert ctl.accel_max[0] == pytest.approx(16 * 9.80665)
+    np.testing.assert_allclose(b["encoder"], robot.spec.joint_range[:12] + [-0.25, 0.25])
+    for q in (ctl.encoder_lo, ctl.encoder_hi):                  # at the bounds: believed
+        out = ctl.step(ctl.gyro_max * [1, -1, 1], -ctl.accel_max, np.r_[q, np.zeros(8)], STAND)
+        assert out.readings_ok
+    assert ctl.bad_ticks == 0
+
+
+TRUTH = np.array([0.0, 9.81 * np.sin(0.02), 9.81 * np.cos(0.02)])   # standing, rolled 0.02 rad
+
+
+def _still(robot):
+    """The robot's table on a still robot rolled 0.02 rad, its filter at the truth."""
+    ctl = runtime.Controller.load(ROBOT_TABLE, robot)
+    ctl.reset(accel=TRUTH)
+    return ctl, runtime.accel_tilt(TRUTH)
+
+
+@pytest.mark.parametrize("which, bad", CASES)
+def test_after_a_garbage_tick_or_a_burst_the_estimates_are_the_truth(robot, which, bad):
+    """The issue's case: one gyro tick of 1e6 rad/s set θ_IMU to 16,393 rad and drove p_aux
+    and a capture step for 16 s. Dropped, it changes nothing the next good ticks see: they
+    give what they give a controller that never saw it."""
+    for n_bad in (1, 25):
+        ctl, truth = _still(robot)
+        clean, _ = _still(robot)
+        good = (np.zeros(3), TRUTH, np.zeros(20))
+        for _ in range(n_bad):
+            r = [np.array(x, np.float64) for x in good]
+            r[{"gyro": 0, "accel": 1, "leg joint": 2}[which]][1] = bad
+            assert not ctl.step(*r, STAND).readings_ok
+        assert ctl.bad_ticks == n_bad
+        for _ in range(3):
+            out = ctl.step(*good, STAND)
+            assert out.readings_ok
+            np.testing.assert_allclose(out.theta_imu, truth, atol=1e-12)
+            np.testing.assert_array_equal(out.theta_gyro, 0.0)
+            np.testing.assert_allclose(out.theta_foot, truth, atol=1e-12)
+            for name, want in clean.step(*good, STAND)._asdict().items():
+                np.testing.assert_array_equal(getattr(out, name), want, err_msg=name)
+
+
+def test_no_run_of_readings_within_the_bounds_leaves_the_filter_unrecoverable(robot):
+    """10 s of the gyro at its full scale (believed: within the bounds) spins θ_IMU only up
+    to the angles a tilt can be; the accelerometer then brings it back at the filter's rate
+    (τ 1 s): within 0.01 rad in 6 s. Unclamped it would stand at 29 rad, 0.08 rad off then."""
+    ctl, truth = _still(robot)
+    for _ in range(500):
+        out = ctl.step(ctl.gyro_max, TRUTH, np.zeros(20), STAND)
+        assert out.readings_ok and np.all(np.abs(out.theta_imu) <= [np.pi, np.pi / 2])
+    for _ in range(300):
+        out = ctl.step(np.zeros(3), TRUTH, np.zeros(20), STAND)
+    np.testing.assert_allclose(out.theta_imu, truth, atol=0.01)
+
+
+def test_reset_refuses_an_implausible_accel(robot):
+    ctl = runtime.Controller.load(ROBOT_TABLE, robot)
+    for bad in ([np.nan, 0.0, 9.81], [0.0, 0.0, 1e6]):
+        with pytest.raises(ValueError, match=r"reset: accel must be finite and within"):
+            ctl.reset(accel=bad)
+    with pytest.raises(ValueError, match=r"reset: accel must be 3"):
+        ctl.reset(accel="up")
 
 
 def test_only_the_leg_encoders_are_checked(robot):
@@ -244,9 +327,34 @@ def test_a_bad_first_reading_leaves_the_filter_unstarted(robot):
      r"support must be 0 \(left\) or 1"),
     ((np.zeros(3), GRAVITY, np.zeros(20), STAND, 0.0), r"dt_s must be a positive"),
     ((np.zeros(3), GRAVITY, np.zeros(20), STAND, float("nan")), r"dt_s must be a positive"),
+    ((np.zeros(3), GRAVITY, np.zeros(20), STAND, "0.02"), r"dt_s must be a positive .* '0.02'"),
+    ((np.zeros(3), GRAVITY, np.zeros(20), STAND, [0.02]), r"dt_s must be a positive"),
+    ((np.zeros(3), GRAVITY, np.zeros(20), runtime.WalkPhase(2.7, 0, False), None),
+     r"walk_phase.ws must be one of the integers 0-3 .* got 2.7"),
+    ((np.zeros(3), GRAVITY, np.zeros(20), runtime.WalkPhase(float("nan"), 0, False), None),
+     r"walk_phase.ws must be .* got nan"),
+    ((np.zeros(3), GRAVITY, np.zeros(20), runtime.WalkPhase("2", 0, False), None),
+     r"walk_phase.ws must be .* got '2'"),
+    ((np.zeros(3), GRAVITY, np.zeros(20), runtime.WalkPhase(True, 0, False), None),
+     r"walk_phase.ws must be .* got True"),
+    ((np.zeros(3), GRAVITY, np.zeros(20), runtime.WalkPhase(0, 0.5, False), None),
+     r"walk_phase.support must be 0 \(left\) or 1 \(right\), got 0.5"),
+    ((np.zeros(3), GRAVITY, np.zeros(20), runtime.WalkPhase(0, 0, 2), None),
+     r"walk_phase.on_capture_step must be True or False, got 2"),
+    ((np.zeros(3), GRAVITY, np.zeros(20), (0, 0), None), r"walk_phase must be a WalkPhase"),
+    (("abc", GRAVITY, np.zeros(20), STAND, None), r"gyro must be 3 .* got str 'abc'"),
+    ((np.zeros(3), GRAVITY, ["0"] * 19 + ["knee"], STAND, None), r"joint_angles must be"),
 ])
 def test_step_refuses_the_callers_mistakes(robot, args, match):
     ctl = runtime.Controller.load(ROBOT_TABLE, robot)
     with pytest.raises(ValueError, match=match):
         ctl.step(*args)
     assert ctl.rpy is None and ctl.bad_ticks == 0               # and changes nothing
+
+
+def test_a_walk_state_of_any_integer_type_is_taken(robot):
+    ctl = runtime.Controller.load(ROBOT_TABLE, robot)
+    for ws, support, dt in ((2.0, np.int64(1), np.float32(0.02)), (np.int32(3), np.int8(0), 0.02),
+                            (np.asarray(1), 0, np.asarray(0.02))):
+        assert ctl.step(np.zeros(3), GRAVITY, np.zeros(20),
+                        runtime.WalkPhase(ws, support, np.bool_(False)), dt).readings_ok

@@ -22,13 +22,21 @@ hip pitch, knee, ankle pitch, ankle roll; then arms and head); only the 12 leg j
 Call order matches the trial: `step` for tick k takes the readings taken after the walk's
 tick k and the walk's WS / support of that tick; its output drives tick k + 1.
 
-Readings that are not numbers (a NaN or an inf in the gyro, the accelerometer or a leg
-encoder: a dropped or garbled packet) never reach the filter or the walk. Such a tick is
-dropped: θ_IMU and the other estimates hold their last values, the high level is not asked
-(A = 0, so no strategy fires), the strategies under way go on by their clocks, and the
-output says `readings_ok=False`; `Controller.bad_ticks` counts them. What to do when they
-keep coming (stop the walk, sit down) is the robot's call. Arguments of the wrong shape or
-a WS / support / dt out of range are the caller's bug: `step` raises `ValueError` naming it.
+Readings that are not measurements of this robot never reach the filter or the walk: a NaN
+or an inf, or a value past the export's physical bounds (`export.reading_bounds`: the
+gyro's full scale, ±2000 deg/s, on each axis; the accelerometer's, ±16 g; each leg
+encoder's servo travel, the MJCF's range ± 0.25 rad) in the gyro, the accelerometer or a
+leg encoder (a dropped or garbled packet). Such a tick is dropped: θ_IMU and the other
+estimates hold their last values, the high level is not asked (A = 0, so no strategy
+fires), the strategies under way go on by their clocks, and the output says
+`readings_ok=False`; `Controller.bad_ticks` counts them. The bounds drop no tick of the
+MuJoCo C trials (4x the largest readings there before a fall). θ_IMU is kept to roll in
+[-π, π] and pitch in [-π/2, π/2] (the angles `accel_tilt` gives), so no run of readings
+within the bounds leaves the filter where the accelerometer cannot bring it back. What to
+do when bad ticks keep coming (stop the walk, sit down) is the robot's call. Arguments of
+the wrong type or shape, or a WS / support / dt out of range (WS one of the integers 0-3,
+support 0 or 1, dt a positive number of seconds) are the caller's bug: `step` raises
+`ValueError` naming the argument and changing nothing.
 """
 
 from __future__ import annotations
@@ -73,7 +81,7 @@ class Output(NamedTuple):
     theta_imu: np.ndarray      # (2,) roll, pitch: what the table saw
     theta_gyro: np.ndarray     # (2,)
     theta_foot: np.ndarray     # (2,)
-    readings_ok: bool = True   # False: a non-finite reading, this tick was dropped
+    readings_ok: bool = True   # False: a reading non-finite or out of bounds, tick dropped
 
 
 def _rot_x(a):
@@ -157,6 +165,12 @@ class Controller:
         self.filter_tau_s = float(ex.sensors["filter_tau_s"])
         self.control_hz = float(ex.control_hz)
         self.tau_s = float(ex.walk_tau_s)   # the LIPM time constant (recovery.falling_y)
+        # The readings' physical bounds (`export.reading_bounds`; an export before version 6
+        # at `export.DEFAULT_BOUNDS`).
+        bounds = export_lib.DEFAULT_BOUNDS if ex.bounds is None else ex.bounds
+        self.gyro_max = np.asarray(bounds["gyro"], np.float64)
+        self.accel_max = np.asarray(bounds["accel"], np.float64)
+        self.encoder_lo, self.encoder_hi = np.asarray(bounds["encoder"], np.float64).T
         self.reset()
 
     @classmethod
@@ -166,8 +180,13 @@ class Controller:
 
     def reset(self, accel=None) -> None:
         """Forget the strategies' phases; the filter starts on `accel`'s tilt (or the first
-        reading `step` sees)."""
-        self.rpy = None if accel is None else accel_tilt(accel)
+        good reading `step` sees); an `accel` past the bounds raises `ValueError`."""
+        if accel is not None:
+            a = _vector("reset", "accel", accel, 3, "3 specific forces (m/s^2, x y z)")
+            if not np.all(np.abs(a) <= self.accel_max):
+                raise ValueError(f"runtime.Controller.reset: accel must be finite and within "
+                                 f"±{self.accel_max.max():g} m/s^2, got {a.tolist()}")
+        self.rpy = None if accel is None else _clamp_tilt(accel_tilt(accel))
         self.hip_phase = np.zeros(2, np.int64)
         self.hip_target = np.zeros(2)
         self.hip_start = np.zeros(2)
@@ -178,7 +197,7 @@ class Controller:
         self.step_target = np.zeros(2)
         self.swing_leg = -1
         self.step_started = False
-        self.bad_ticks = 0                 # ticks dropped for a non-finite reading
+        self.bad_ticks = 0                 # ticks dropped for a non-finite / out-of-bounds reading
         self._held = None                  # (θ_gyro, θ_foot, hip_q) of the last good tick
 
     # --- the pieces, each the NumPy twin of a JAX function ---------------------------------
@@ -192,7 +211,7 @@ class Controller:
         d_pitch = math.cos(roll) * w[1] - math.sin(roll) * w[2]
         predicted = self.rpy + dt_s * np.array([d_roll, d_pitch])
         alpha = self.filter_tau_s / (self.filter_tau_s + dt_s)
-        self.rpy = alpha * predicted + (1.0 - alpha) * accel_tilt(accel)
+        self.rpy = _clamp_tilt(alpha * predicted + (1.0 - alpha) * accel_tilt(accel))
         q = np.asarray(joint_angles, np.float64)
         leg = q[0:6] if support == LEFT else q[6:12]
         return self.rpy.copy(), w[:2].copy(), foot_tilt(leg, self.rpy)
@@ -268,14 +287,20 @@ class Controller:
         level = (1.0 if (self.ps_step and self.level_swing) else 0.0) * np.ones(2)
         return pending, update, HIP_SIGN * hip_bend, level, hip_bend
 
+    def readings_plausible(self, gyro, accel, joint_angles) -> bool:
+        """Every reading finite and within the export's bounds (the 12 leg encoders only)."""
+        q = np.asarray(joint_angles, np.float64)[:12]
+        return bool(np.all(np.abs(gyro) <= self.gyro_max)
+                    and np.all(np.abs(accel) <= self.accel_max)
+                    and np.all((q >= self.encoder_lo) & (q <= self.encoder_hi)))
+
     # --- one tick --------------------------------------------------------------------------
     def step(self, gyro, accel, joint_angles, walk_phase: WalkPhase, dt_s: float | None = None
              ) -> Output:
         """One control tick (dt_s defaults to 1 / the export's control rate)."""
-        dt = 1.0 / self.control_hz if dt_s is None else float(dt_s)
-        w, a, q, ws, support = _check_step_args(gyro, accel, joint_angles, walk_phase, dt)
-        readings_ok = bool(np.isfinite(w).all() and np.isfinite(a).all()
-                           and np.isfinite(q[:12]).all())
+        dt = 1.0 / self.control_hz if dt_s is None else dt_s
+        w, a, q, ws, support, dt = _check_step_args(gyro, accel, joint_angles, walk_phase, dt)
+        readings_ok = self.readings_plausible(w, a, q)
         hip_q = np.array([(q[2] + q[8]) / 2, (q[1] + q[7]) / 2])
         if readings_ok:
             theta_imu, theta_gyro, theta_foot = self.observe(w, a, q, support, dt)
@@ -300,27 +325,67 @@ class Controller:
                       theta_imu, theta_gyro.copy(), theta_foot.copy(), readings_ok)
 
 
-def _check_step_args(gyro, accel, joint_angles, walk_phase, dt):
-    """`Controller.step`'s arguments as float64 arrays and ints, or a ValueError naming the
-    one that is wrong (non-finite readings pass: `step` drops those ticks)."""
-    def vector(name, x, n, what, at_least=False):
+TILT_MAX = np.array([math.pi, math.pi / 2])   # |roll|, |pitch|: accel_tilt's ranges
+
+
+def _clamp_tilt(rpy) -> np.ndarray:
+    """θ_IMU kept within the angles it can be: NaN-free in, bounded out."""
+    return np.clip(rpy, -TILT_MAX, TILT_MAX)
+
+
+def _vector(where, name, x, n, what, at_least=False) -> np.ndarray:
+    """`x` as a float64 vector of `n` (or at least `n`) numbers, or a ValueError naming it."""
+    try:
         v = np.asarray(x, np.float64)
-        if v.ndim != 1 or (v.size < n if at_least else v.size != n):
-            raise ValueError(f"runtime.Controller.step: {name} must be {what}, got shape "
-                             f"{v.shape}")
-        return v
-    w = vector("gyro", gyro, 3, "3 body rates (rad/s, x y z)")
-    a = vector("accel", accel, 3, "3 specific forces (m/s^2, x y z)")
-    q = vector("joint_angles", joint_angles, 12, "the joint angles in role order, at least the "
-               "12 leg joints", at_least=True)
-    ws, support = int(walk_phase.ws), int(walk_phase.support)
-    if ws not in (STOP, DS1, SS, DS2):
-        raise ValueError(f"runtime.Controller.step: walk_phase.ws must be 0-3 (STOP, DS1, SS, "
-                         f"DS2), got {walk_phase.ws}")
-    if support not in (LEFT, RIGHT):
-        raise ValueError(f"runtime.Controller.step: walk_phase.support must be 0 (left) or 1 "
-                         f"(right), got {walk_phase.support}")
-    if not (dt > 0 and math.isfinite(dt)):
+    except (TypeError, ValueError):
+        raise ValueError(f"runtime.Controller.{where}: {name} must be {what}, got "
+                         f"{type(x).__name__} {x!r:.40}") from None
+    if v.ndim != 1 or (v.size < n if at_least else v.size != n):
+        raise ValueError(f"runtime.Controller.{where}: {name} must be {what}, got shape "
+                         f"{v.shape}")
+    return v
+
+
+def _real(x) -> float | None:
+    """`x` as a float if it is one number (not a bool or a string), else None."""
+    if isinstance(x, (bool, np.bool_, str, bytes)) or np.ndim(x) != 0:
+        return None
+    try:
+        return float(x)
+    except (TypeError, ValueError):
+        return None
+
+
+def _integer(name, x, allowed, what) -> int:
+    """`x` as one of the integers `allowed` (an integral float like 2.0 too), or a ValueError
+    naming it: 2.7, NaN, a string or True are refused, never rounded."""
+    v = _real(x)
+    if v is None or not math.isfinite(v) or v != int(v) or int(v) not in allowed:
+        raise ValueError(f"runtime.Controller.step: {name} must be {what}, got {x!r}")
+    return int(v)
+
+
+def _check_step_args(gyro, accel, joint_angles, walk_phase, dt):
+    """`Controller.step`'s arguments as float64 arrays, ints and a float, or a ValueError
+    naming the one that is wrong (readings non-finite or out of bounds pass: `step` drops
+    those ticks)."""
+    w = _vector("step", "gyro", gyro, 3, "3 body rates (rad/s, x y z)")
+    a = _vector("step", "accel", accel, 3, "3 specific forces (m/s^2, x y z)")
+    q = _vector("step", "joint_angles", joint_angles, 12, "the joint angles in role order, at "
+                "least the 12 leg joints", at_least=True)
+    if not all(hasattr(walk_phase, k) for k in WalkPhase._fields):
+        raise ValueError(f"runtime.Controller.step: walk_phase must be a WalkPhase(ws, support, "
+                         f"on_capture_step), got {type(walk_phase).__name__}")
+    ws = _integer("walk_phase.ws", walk_phase.ws, (STOP, DS1, SS, DS2),
+                  "one of the integers 0-3 (STOP, DS1, SS, DS2)")
+    support = _integer("walk_phase.support", walk_phase.support, (LEFT, RIGHT),
+                       "0 (left) or 1 (right)")
+    on_step = walk_phase.on_capture_step
+    if not (isinstance(on_step, (bool, np.bool_)) or _real(on_step) in (0.0, 1.0)):
+        raise ValueError(f"runtime.Controller.step: walk_phase.on_capture_step must be True "
+                         f"or False, got {on_step!r}")
+    dt_s = _real(dt)
+    if dt_s is None or not (dt_s > 0 and math.isfinite(dt_s)):
         raise ValueError(f"runtime.Controller.step: dt_s must be a positive number of "
-                         f"seconds, got {dt}")
-    return w, a, q, ws, support
+                         f"seconds, got {dt!r}")
+    return w, a, q, ws, support, dt_s
