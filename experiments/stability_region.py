@@ -35,10 +35,15 @@ def parse(argv):
     g.add_argument("--params", default=None, metavar="PATH.npz", help="an exported table")
     g.add_argument("--recovery", choices=("none", "default"), default=None)
     p.add_argument("--walk", choices=("stop", "inplace", "forward"), default="stop")
-    p.add_argument("--directions", type=int, default=16)
-    p.add_argument("--max-ns", type=float, default=3.0)
-    p.add_argument("--magnitudes", type=int, default=15)
-    p.add_argument("--phases", type=int, default=4, help="walk phases when walking")
+    p.add_argument("--directions", type=int, default=16,
+                   help="push directions around the circle, at least 16 (default 16)")
+    p.add_argument("--max-ns", type=float, default=3.0,
+                   help="largest push, N s, > 0 (default 3.0)")
+    p.add_argument("--magnitudes", type=int, default=15,
+                   help="push magnitudes from max-ns/magnitudes to max-ns, at least 1 "
+                        "(default 15)")
+    p.add_argument("--phases", type=int, default=4,
+                   help="walk phases when walking, at least 1 (default 4)")
     p.add_argument("--set", action="append", default=[], metavar="a.b=value")
     p.add_argument("--figure", default=None, metavar="PATH.png")
     p.add_argument("--against", default="", metavar="none,default",
