@@ -21,12 +21,22 @@ $(STAMP): pyproject.toml
 
 # The main job at a laptop-sized default: the `quick` preset (runs/quick/: metrics,
 # checkpoint, params.npz, stability_region.png, summary.json).
+# A second `make train` loses nothing: it resumes runs/quick (a killed run goes on from its
+# checkpoint to the same result; a finished one reports its summary again). A folder with a
+# run but no checkpoint yet is refused in one line; `make train OVERWRITE=1` starts afresh,
+# removing the old run's files first.
 # Two CPU devices: the trainer splits each episode's trials over both cores (one XLA
 # process runs on one core here): 6 min instead of 11 on the 2-core CPU. Only
 # the host platform gets them: on a GPU machine the run is the GPU's, as before.
 train: export XLA_FLAGS := $(XLA_FLAGS) --xla_force_host_platform_device_count=2
 train: $(STAMP)
-	$(PY) experiments/train_es.py --preset quick --out runs/quick
+	@if [ -n "$(OVERWRITE)" ]; then mode=--overwrite; \
+	elif [ -f runs/quick/checkpoint.npz ]; then mode=--resume; \
+	  echo "make train: runs/quick holds a run: resuming it (make train OVERWRITE=1 starts afresh)" >&2; \
+	else mode=; fi; \
+	echo "$(PY) experiments/train_es.py --preset quick --out runs/quick $$mode"; \
+	$(PY) experiments/train_es.py --preset quick --out runs/quick $$mode || { rc=$$?; \
+	  [ $$rc -ne 2 ] || echo "make train: make train OVERWRITE=1 starts afresh" >&2; exit $$rc; }
 
 # Two workers (pytest-xdist): XLA runs each process on one core here, and the suite is mostly
 # MJX compiles. The longest work units go first (tests/conftest.py: UNIT_SECONDS), one at a

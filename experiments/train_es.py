@@ -5,10 +5,14 @@
     python experiments/train_es.py --preset gpu --out runs/gpu
     python experiments/train_es.py --set es.sigma=0.2 --set env.walk=forward --episodes 50
     python experiments/train_es.py --out runs/quick --resume  # go on from the checkpoint
+    python experiments/train_es.py --out runs/quick --overwrite  # start afresh there
 
 Writes under --out: metrics.jsonl / metrics.csv (one row per episode), checkpoint.npz (every
 train.checkpoint_every episodes, atomically), config.json, params.npz (the robot export),
 stability_region.png (learned vs hand-tuned vs none) and summary.json.
+A folder holds one run: an --out that holds one is refused unless --resume (go on from its
+checkpoint; a finished run's summary is reported again) or --overwrite (its files removed
+first). A line on stderr as each stage starts, with the seconds so far.
 Each episode's trials are split over every local device (and with --distributed over every
 host's); one device runs the same program, with the same result.
 Bad input (unknown preset or key, wrong value, trials that do not fit the candidates, an
@@ -19,23 +23,28 @@ compilation.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
+import time
+
+T0 = time.perf_counter()    # the stage lines count from here
 
 
 def parse(argv):
     from pushrec_jax.config import ConfigError
-    from pushrec_jax.learn import runs, train
+    from pushrec_jax.learn import folder, presets
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--preset", default="quick", help=f"one of {', '.join(train.PRESETS)}")
+    p.add_argument("--preset", default="quick", help=f"one of {', '.join(presets.PRESETS)}")
     p.add_argument("--episodes", type=int, default=None, help="override train.episodes")
     p.add_argument("--set", action="append", default=[], metavar="a.b=value",
                    help="config override, repeatable (after the preset)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default=None, help="output folder (default runs/<preset>)")
-    p.add_argument("--resume", action="store_true", help="go on from --out/checkpoint.npz")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--resume", action="store_true",
+                   help="go on from --out/checkpoint.npz (a finished run: its summary)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="start afresh in an --out that holds a run, removing its files first")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar, no stage lines")
     p.add_argument("--json", action="store_true", help="print summary.json to stdout")
     p.add_argument("--no-figure", action="store_true", help="skip the stability-region figure")
     p.add_argument("--distributed", action="store_true",
@@ -46,8 +55,12 @@ def parse(argv):
         sets = list(args.set)
         if args.episodes is not None:
             sets.append(f"train.episodes={args.episodes}")
-        cfg = train.preset_config(args.preset, sets)
-        out = runs.check_out_dir(args.out or f"runs/{args.preset}")
+        cfg = presets.preset_config(args.preset, sets)
+        out = args.out or f"runs/{args.preset}"
+        folder.check_mode(out, args.resume, args.overwrite)
+        if args.resume:
+            folder.check_resumable(out, folder.CHECKPOINT)
+        out = folder.check_out_dir(out)
     except ConfigError as err:
         p.exit(2, f"train_es: {err}\n")
     return args, cfg, out
@@ -55,6 +68,11 @@ def parse(argv):
 
 def main(argv=None) -> int:
     args, cfg, out = parse(sys.argv[1:] if argv is None else argv)
+    from pushrec_jax.learn import folder
+
+    say = folder.Stages("train_es", enabled=not args.no_progress, t0=T0)
+    say("importing JAX, MuJoCo and the trainer")
+    from pushrec_jax import jsonout
     from pushrec_jax.config import ConfigError
     from pushrec_jax.jaxsetup import enable_compilation_cache
     from pushrec_jax.learn import checkpoint, runs, train
@@ -67,15 +85,23 @@ def main(argv=None) -> int:
         if jax.process_index() != 0:    # every host computes; host 0 keeps the run folder
             out = runs.check_out_dir(out / f".process{jax.process_index()}")
             args.no_progress, args.json = True, False
+            say.enabled = False
     try:
-        run = train.train(cfg, out, seed=args.seed, resume=args.resume,
-                          progress=not args.no_progress)
+        summary = (train.finished_summary(cfg, out, args.seed) if args.resume else None)
+        if summary is not None:
+            say(f"{out} holds this run finished: its summary.json (--overwrite starts afresh)")
+        else:
+            run = train.train(cfg, out, seed=args.seed, resume=args.resume,
+                              overwrite=args.overwrite, progress=not args.no_progress,
+                              stages=say)
     except (checkpoint.CheckpointError, ConfigError) as err:
         print(f"train_es: {err}", file=sys.stderr)
         return 2
-    summary = train.finish(run, out, args.seed, figure=not args.no_figure)
+    if summary is None:
+        summary = train.finish(run, out, args.seed, figure=not args.no_figure, stages=say)
+        say("done")
     if args.json:
-        print(json.dumps(summary))
+        print(jsonout.dumps(summary))
     else:
         a = summary["area_ns2"]
         print(f"{summary['episodes']} episodes in {summary['wall_s']:.0f} s "

@@ -25,15 +25,17 @@ which is not saved: the optimiser starts afresh), `ppo.num_timesteps` and `ppo.n
 the whole run's (this call trains what is left, with its share of the evaluations, and a new
 seed), and steps and wall clock count on from DIR's, whose metrics rows open the new
 metrics.jsonl (and whose snapshots are copied, when --out is another folder): one curve.
---out may be DIR itself. Bad input: one line and exit code 2, before anything compiles.
+--out may be DIR itself (--resume says so in one word). A folder holds one run: an --out that
+holds one is refused unless it is the run --restore continues or --overwrite is given (its
+files removed first). Bad input: one line and exit code 2, before anything compiles.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import sys
+from pathlib import Path
 
 # The MLP's hip and step fire only past this share of their action range
 # (`recovery.mlp_deadband`): at 0 the initial policy's noise fired both on every tick.
@@ -66,12 +68,16 @@ def parse_args(argv):
     p.add_argument("--json", action="store_true", help="print summary.json at the end")
     p.add_argument("--restore", default=None, metavar="DIR",
                    help="continue the PPO run in DIR from its brax_params.pkl")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the PPO run in --out (--restore OUT --out OUT)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="start afresh in an --out that holds a run, removing its files first")
     p.add_argument("--time-limit", type=float, default=None, metavar="SECONDS",
                    help="end training at the last evaluation that fits in SECONDS, then "
                         "export and score as usual (--restore continues it)")
     args = p.parse_args(argv)
     from pushrec_jax import config as config_lib
-    from pushrec_jax.learn import runs
+    from pushrec_jax.learn import folder, runs
 
     try:
         if args.preset not in PRESETS:
@@ -82,12 +88,23 @@ def parse_args(argv):
                                          f"{args.time_limit}")
         seed = [] if args.seed is None else [f"ppo.seed={args.seed}"]
         cfg = build_config(args.preset, [*args.overrides, *seed])
+        out = args.out or f"runs/ppo_{args.preset}"
+        if args.resume:
+            folder.check_mode(out, True, args.overwrite)     # not both
+            if args.restore is not None and Path(args.restore).resolve() != Path(out).resolve():
+                raise config_lib.ConfigError("--resume continues the run in --out; --restore "
+                                             "DIR continues another folder's: give one")
+            folder.check_resumable(out, folder.BRAX_PARAMS)
+            args.restore = out
+        into_self = (args.restore is not None
+                     and Path(args.restore).resolve() == Path(out).resolve())
+        folder.check_mode(out, into_self, args.overwrite)
         restore = None
         if args.restore is not None:
             from pushrec_jax.learn import ppo
 
             restore = ppo.load_restore(args.restore, cfg)
-        out = runs.check_out_dir(args.out or f"runs/ppo_{args.preset}")
+        out = runs.check_out_dir(out)
     except config_lib.ConfigError as err:
         p.exit(2, f"train_ppo: {err}\n")
     args.restored = restore
@@ -117,12 +134,14 @@ def main(argv=None) -> int:
     from pushrec_jax.jaxsetup import enable_compilation_cache
 
     enable_compilation_cache()
+    from pushrec_jax import jsonout
     from pushrec_jax.learn import ppo
 
     summary = ppo.run(cfg, out, progress=not args.no_progress, figure=not args.no_figure,
-                      restore=args.restored, time_limit_s=args.time_limit)
+                      restore=args.restored, time_limit_s=args.time_limit,
+                      overwrite=args.overwrite)
     if args.json:
-        print(json.dumps(summary))
+        print(jsonout.dumps(summary))
     else:
         for k in ("wall_s", "env_steps", "area_ns2", "params"):
             print(f"{k:>10}: {summary[k]}")

@@ -1,8 +1,8 @@
 """Atomic save / resume of the whole training state.
 
 A checkpoint is one `.npz` (no pickle): the leaves of the training-state pytree as
-`leaf_0000 ...`, the number of leaves, the episode reached, and the run's config as JSON so
-that a resume with another config is refused instead of silently mixed. Loading needs a
+`leaf_0000 ...`, the number of leaves, the episode reached, the run's config as JSON and its seed, so
+that a resume with another config or seed is refused instead of silently mixed. Loading needs a
 template state of the same structure (a fresh `init`): the leaves go back into its treedef.
 
 Writes go to a temporary file in the same folder, are flushed to disk, then renamed over
@@ -29,12 +29,15 @@ class CheckpointError(ValueError):
     """A checkpoint that cannot resume this run; the message says why in one line."""
 
 
-def save(path: str | os.PathLike, state, episode: int, config_json: str) -> Path:
-
+def save(path: str | os.PathLike, state, episode: int, config_json: str,
+         seed: int | None = None) -> Path:
+    """Write `state` after `episode` episodes of the run of `config_json` and `seed`."""
     leaves = jax.tree.leaves(state)
     arrays = {f"leaf_{i:04d}": np.asarray(x) for i, x in enumerate(leaves)}
     arrays.update(n_leaves=np.asarray(len(leaves)), episode=np.asarray(episode),
                   config_json=np.asarray(config_json))
+    if seed is not None:
+        arrays["seed"] = np.asarray(int(seed), np.int64)
     for k, a in arrays.items():
         if a.dtype.kind == "f" and np.any(np.isnan(a)):   # +-inf bounds are legitimate
             raise CheckpointError(f"checkpoint: refusing to save NaN in {k}")
@@ -59,13 +62,15 @@ def same_run(config_a: str, config_b: str) -> bool:
     return key(config_a) == key(config_b)
 
 
-def check_config(path: str | os.PathLike, config_json: str) -> int:
+def check_config(path: str | os.PathLike, config_json: str, seed: int | None = None) -> int:
     """The episode a checkpoint reached; refuse (CheckpointError) one written under another
-    config (`same_run`): cheap, so a resume can say so before anything compiles."""
+    config (`same_run`) or, given `seed`, another seed (a checkpoint without one passes):
+    cheap, so a resume can say so before anything compiles."""
     path = Path(path)
     try:
         with np.load(path, allow_pickle=False) as z:
             written, episode = str(z["config_json"]), int(z["episode"])
+            theirs = int(z["seed"]) if "seed" in z.files else None
     except FileNotFoundError:
         raise CheckpointError(f"{path}: no checkpoint to resume from") from None
     except (zipfile.BadZipFile, OSError, ValueError, EOFError, KeyError):
@@ -73,6 +78,9 @@ def check_config(path: str | os.PathLike, config_json: str) -> int:
     if not same_run(written, config_json):
         raise CheckpointError(f"{path}: written by a run with another config; resume with the "
                               f"same --preset and --set, or use a new --out")
+    if seed is not None and theirs is not None and theirs != int(seed):
+        raise CheckpointError(f"{path}: written by a run with --seed {theirs}; resume with "
+                              f"--seed {theirs}, or use a new --out")
     return episode
 
 

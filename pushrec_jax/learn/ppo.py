@@ -42,13 +42,13 @@ from pushrec_jax.config import Config, PPOConfig
 from pushrec_jax.control import mlp
 from pushrec_jax.deploy import export
 from pushrec_jax.jaxsetup import brax_evaluator_compat, brax_pmap_compat
-from pushrec_jax.learn import runs
+from pushrec_jax.learn import folder, runs
 from pushrec_jax.task.env import PushRecoveryEnv
 
 METRIC_FIELDS = ("step", "eval_return", "eval_fall_rate", "eval_episode_length", "wall_s",
                  "steps_per_s", "train_sps", "eval_s")
 # Brax's (normalizer, policy, value) params of a run, rewritten at every evaluation.
-BRAX_PARAMS = "brax_params.pkl"
+BRAX_PARAMS = folder.BRAX_PARAMS
 _PARAMS_FORMAT = "pushrec_jax.learn.ppo.brax_params"
 POLICY_INIT_SCALE = 0.1   # the policy MLP's initial weight variance, against LeCun's 1
 # Brax's initial exploration std (pre-tanh): softplus(0) + its min_std 0.001.
@@ -270,8 +270,13 @@ class _TimeUp(Exception):
 
 
 def run(cfg: Config, out, progress: bool = True, figure: bool = True, robot=None,
-        restore: Restored | None = None, time_limit_s: float | None = None) -> dict:
+        restore: Restored | None = None, time_limit_s: float | None = None,
+        overwrite: bool = False) -> dict:
     """Train with `cfg.ppo`, export, score; write the run folder `out`; return the summary.
+
+    A folder that holds a run is refused (ConfigError) unless `restore` continues that run
+    (`restore.dir` is `out`: its finish's files, `folder.FINAL`, are removed first) or
+    `overwrite` (its files removed first, as before any new run).
 
     Brax's params are saved to out/`BRAX_PARAMS` at every evaluation (so a run killed by a
     timeout leaves its last ones) and at the end. `restore` (`load_restore`) continues an
@@ -286,7 +291,10 @@ def run(cfg: Config, out, progress: bool = True, figure: bool = True, robot=None
     the run is finished as usual from that evaluation's params: exported, scored, summed up
     (`summary["stopped_early"]`); `load_restore` on the folder continues it."""
     t_start = time.perf_counter()
+    into_self = restore is not None and restore.dir.resolve() == Path(out).resolve()
+    folder.check_mode(out, into_self, overwrite)
     out = runs.check_out_dir(out)
+    folder.clear(out, folder.FINAL if into_self else folder.RUN_FILES)
     this = continued(cfg.ppo, restore)
     _open_folder(out, cfg, this, restore)
     env = PushRecoveryEnv(cfg, robot)
@@ -324,8 +332,9 @@ def _open_folder(out: Path, cfg: Config, this: PPOConfig, restore: Restored | No
             (out / runs.SNAPSHOTS).mkdir(exist_ok=True)
             for snap in sorted((restore.dir / runs.SNAPSHOTS).glob("step_*.npz")):
                 if int(snap.stem[5:]) <= restore.step:
-                    shutil.copy2(snap, out / runs.SNAPSHOTS / snap.name)
-    (out / "config.json").write_text(json.dumps(meta, indent=1))
+                    folder.replace_atomic(out / runs.SNAPSHOTS / snap.name,
+                                          functools.partial(shutil.copy2, snap))
+    folder.write_text_atomic(out / folder.CONFIG, json.dumps(meta, indent=1))
 
 
 class _EvalLog:

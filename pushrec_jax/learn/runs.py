@@ -30,28 +30,16 @@ import jax.numpy as jnp
 import numpy as np
 
 from pushrec_jax import jsonout
-from pushrec_jax.config import Config, ConfigError
+from pushrec_jax.config import Config
 from pushrec_jax.control import policy
 from pushrec_jax.eval import evaluate
+from pushrec_jax.learn import folder
 from pushrec_jax.task import trial
 
-PARAMS = "params.npz"
-SUMMARY = "summary.json"
-FIGURE = "stability_region.png"
-SNAPSHOTS = "snapshots"
-
-
-def check_out_dir(out: str | os.PathLike) -> Path:
-    """Create `out` (or find it) and prove it writable; ConfigError otherwise."""
-    out = Path(out)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        probe = out / ".write_test"
-        probe.write_text("ok")
-        probe.unlink()
-    except OSError as err:
-        raise ConfigError(f"--out {out}: cannot write there ({err.strerror or err})") from None
-    return out
+# The folder's files and rules (one run per folder, atomic writes): `folder`.
+PARAMS, SUMMARY, FIGURE = folder.PARAMS, folder.SUMMARY, folder.FIGURE
+SNAPSHOTS = folder.SNAPSHOTS
+check_out_dir = folder.check_out_dir
 
 
 def snapshot_path(out: Path, *, episode: int | None = None, step: int | None = None) -> Path:
@@ -209,11 +197,13 @@ def region_summary(regions: dict, grid: trial.Grid) -> dict:
 
 def write_summary(out: str | os.PathLike, summary: dict, regions: dict | None,
                   title: str) -> dict:
-    """Draw `regions` (unless None) to out/stability_region.png and write summary.json
-    atomically; returns the summary (with "figure" when drawn)."""
+    """Draw `regions` (unless None) to out/stability_region.png, then write summary.json
+    (both atomically: summary.json last, so that it says the finish is complete); returns
+    the summary (with "figure" when drawn)."""
     out = Path(out)
     if regions is not None:
-        evaluate.plot_regions(regions, out / FIGURE, title=title)
+        folder.replace_atomic(out / FIGURE,
+                              lambda tmp: evaluate.plot_regions(regions, tmp, title=title))
         summary["figure"] = str(out / FIGURE)
     tmp = out / f".{SUMMARY}.tmp"
     tmp.write_text(jsonout.dumps(summary, indent=2))

@@ -12,13 +12,16 @@ what the progress bar and `fitness_*` report. Per-episode keys come from
 `fold_in(PRNGKey(seed), episode)`, so a run resumed from episode k draws exactly what an
 uninterrupted one would.
 
-Presets (`PRESETS`) are lists of `--set` overrides on the default `Config`:
-`quick` (a 2-core CPU in minutes; pushed walking forward, the ankle learned), `paper`
-(20 trials x 100 episodes), `gpu` (thousands of trials per episode on one accelerator).
+Presets (`PRESETS`, in `presets`) are lists of `--set` overrides on the default `Config`.
+The run folder (`folder`): `train` refuses one that holds a run unless told to resume it or
+to start afresh (removing it first), and `finish` writes the export, the figure and
+summary.json last.
 """
 
 from __future__ import annotations
 
+import functools
+import json
 import os
 import time
 from pathlib import Path
@@ -31,79 +34,22 @@ from jax.flatten_util import ravel_pytree
 from tqdm.auto import tqdm
 
 from pushrec_jax import config as config_lib
-from pushrec_jax.config import Config, ConfigError, TableSpec
+from pushrec_jax.config import Config, ConfigError
 from pushrec_jax.control import policy
 from pushrec_jax.deploy import export
-from pushrec_jax.learn import checkpoint, es, runs
+from pushrec_jax.learn import checkpoint, es, folder, presets, runs
+from pushrec_jax.sim import robot as robot_lib
 from pushrec_jax.task import trial
 from pushrec_jax.task.env import PushRecoveryEnv
 
-PRESETS: dict[str, list[str]] = {
-    # A real improvement on a 2-core CPU in under 10 minutes: the paper's small table and
-    # optimiser, a few pushes per candidate so the comparison is not one push's luck.
-    # Pushed while walking forward at 0.12 m/s, where the hand-tuned start is weakest, and
-    # learning the ankle (p_aux: continuous, no threshold to cross) from it: standing, no
-    # variant beat the start at this budget (docs/FINDINGS.md: small budgets). Pushes in
-    # 1.0-2.0 N s; the region to 2.0 N s at 0.25 N s (no table survives more walking).
-    "quick": ["es.algorithm=kohl_stone", "es.candidates=16", "es.trials=64",
-              "es.sigma=0.3", "es.learning_rate=0.5", "es.impulse_min_ns=1.0",
-              "es.impulse_max_ns=2.0", "env.walk=forward", 'es.learn=["ankle"]',
-              "train.episodes=30", "train.checkpoint_every=5", "train.region_max_ns=2.0",
-              "train.region_magnitudes=8"],
-    # The paper's budget: 20 trials per episode, 100 episodes, its optimiser.
-    "paper": ["es.algorithm=kohl_stone", "es.candidates=20", "es.trials=20",
-              "es.sigma=0.3", "es.learning_rate=0.5", "train.episodes=100"],
-    # Thousands of trials per episode on one accelerator: OpenES, the large table.
-    # dt 0.004 s (5 physics steps a tick): half the physics of 0.002 for the 3-minute
-    # budget; the standing region of none / default moves 0.00 / -0.55 N^2 s^2 (one grid
-    # step in 3 of 16 directions, docs/PERFORMANCE.md), and compare.py scores at 0.002.
-    "gpu": ["sim.dt_s=0.004", "table.imu_edges=[0.05,0.15]", "table.gyro_edges=[0.5,1.5]",
-            "table.foot_edges=[0.05]", "table.use_ws=true", "table.use_ps_hip=true",
-            "table.use_ps_step=true", "es.algorithm=openes", "es.candidates=512",
-            "es.trials=4096", "es.sigma=0.2", "es.learning_rate=0.05",
-            "es.optimizer=adam", "train.episodes=100", "train.region_magnitudes=20"],
-}
+# The presets and the config checks that need no JAX live in `presets`; here as before.
+PRESETS, preset_config = presets.PRESETS, presets.preset_config
+check_init, init_table_spec = presets.check_init, presets.init_table_spec
 
 # The unit of each table parameter, per input (θ_IMU rad, θ_gyro rad/s, θ_foot rad) and per
 # controller output (p_aux m, θ_target rad, x_capture m): one σ fits them all (es.py).
 INPUT_UNIT = np.array([0.05, 0.5, 0.05], np.float32)
 OUTPUT_UNIT = np.array([0.01, 0.1, 0.03], np.float32)
-
-
-def preset_config(name: str, overrides: list[str] = (), base: Config | None = None) -> Config:
-    """The preset's `Config` with `overrides` applied after it; validated."""
-    if name not in PRESETS:
-        raise ConfigError(f"unknown preset {name!r} (choose from {', '.join(PRESETS)})")
-    cfg = config_lib.apply_overrides(base or Config(), PRESETS[name])
-    cfg = config_lib.apply_overrides(cfg, list(overrides)).validate()
-    check_init(cfg)
-    return cfg
-
-
-def check_init(cfg: Config) -> None:
-    """A `train.init` export must exist and fit `cfg.table` (one line, before any compile)."""
-    if cfg.train.init not in ("default", "zeros"):
-        init_table_spec(cfg.train.init, cfg.table)
-
-
-def init_table_spec(path: str, table: TableSpec) -> TableSpec:
-    """Check that `path` (train.init) is a table export whose bins are `table`'s.
-
-    Not part of `Config.validate`: an export's config names the file it started from, and
-    the export must load where that file is not (the robot, another checkout)."""
-    try:
-        ex = export.load(path)
-        if ex.policy_kind != "table":
-            raise export.ExportError(f"policy_kind is {ex.policy_kind!r}, not 'table'")
-    except export.ExportError as err:
-        raise ConfigError(f"train.init={path}: {err}") from None
-    spec = export.table_spec(ex)
-    if spec != table:
-        what = (f"cells {ex.cells()}, this config's {table.cells}" if ex.cells() != table.cells
-                else "other bin edges than this config's table")
-        raise ConfigError(f"train.init={path}: its table has {what}; set table.* to match "
-                          f"(the gpu preset's table for the large exports)")
-    return spec
 
 
 def start_table(cfg: Config) -> policy.TableParams:
@@ -243,7 +189,8 @@ class Trainer:
                            *jax.device_put(pairs, self.replicated))
         return float(jnp.mean(res.fitness))
 
-    def evaluate(self, tables: policy.TableParams, pushes: trial.Pushes) -> trial.TrialResult:
+    def evaluate(self, tables: policy.TableParams, pushes: trial.Pushes,
+                 on_block: Callable[[int, int], None] | None = None) -> trial.TrialResult:
         """Every table of `tables` (leading axis N) against every push of `pushes` (M): a
         TrialResult of (N, M) arrays, as `trial.evaluate` gives, but through the episode's
         own compiled trial program, so it compiles nothing (`trial.stability_region`'s
@@ -253,6 +200,7 @@ class Trainer:
         the program's C + 1 table slots; the last block repeats its last pair. A trial's
         result does not depend on the others of its block, but XLA may round its last bits
         differently from `trial.evaluate`'s program (`trial.evaluate_sharded`).
+        `on_block(pairs done, pairs)` is called after each block (a progress bar).
         """
         flat = np.asarray(jax.vmap(lambda t: ravel_pytree(t)[0])(tables))
         if flat.ndim != 2 or flat.shape[1] != self.x0.size:
@@ -283,6 +231,8 @@ class Trainer:
                                                self.replicated))
             parts.append(jax.tree.map(lambda x, c=e - b: np.asarray(x)[:c], res))
             b = e
+            if on_block is not None:
+                on_block(b, n * m)
         return jax.tree.map(lambda *x: np.concatenate(x).reshape((n, m) + x[0].shape[1:]),
                             *parts)
 
@@ -360,7 +310,7 @@ def episode_key(seed: int, episode: int):
 
 # --- the run on disk --------------------------------------------------------------------
 
-CHECKPOINT = "checkpoint.npz"
+CHECKPOINT = folder.CHECKPOINT
 METRIC_FIELDS = ("episode", "fitness", "fall_rate", "fitness_mean", "fitness_best",
                  "candidate_fall_rate", "trials_per_s", "wall_s", "validation_fitness",
                  "cells_visited")
@@ -395,22 +345,34 @@ class RunResult(NamedTuple):
 def train(cfg: Config, out: str | os.PathLike, seed: int = 0, resume: bool = False,
           stop_after: int | None = None, progress: bool = True, robot=None,
           on_episode: Callable[[dict], None] | None = None,
-          trainer: Trainer | None = None) -> RunResult:
+          trainer: Trainer | None = None, overwrite: bool = False,
+          stages: folder.Stages | None = None) -> RunResult:
     """Run (or resume) the episode loop, writing metrics and checkpoints under `out`.
 
-    `stop_after` ends the loop after that many episodes in total (as if interrupted); the
-    checkpoint then holds the state reached. A resume may raise `train.episodes` (the
-    only field it may change, `checkpoint.same_run`) to go on past a finished run; the rows'
-    wall clock counts on from the earlier calls. Pass a `trainer` built for the same `cfg`
-    to reuse its compiled `train_step`.
+    A folder that holds a run is refused (ConfigError) unless `resume` (go on from its
+    checkpoint: CheckpointError without one, or of another config or seed) or `overwrite`
+    (its files removed first, as before any new run). A resumed run removes its finish's
+    files (`folder.FINAL`): `finish` writes them again. `stop_after` ends the loop after
+    that many episodes in total (as if interrupted); the checkpoint then holds the state
+    reached. A resume may raise `train.episodes` (the only field it may change,
+    `checkpoint.same_run`) to go on past a finished run; the rows' wall clock counts on
+    from the earlier calls. Pass a `trainer` built for the same `cfg` to reuse its compiled
+    `train_step`; `stages` prints a line as each stage starts.
     """
     t_start = time.perf_counter()
+    say = stages or folder.Stages("train", enabled=False)
+    folder.check_mode(out, resume, overwrite)
     out = runs.check_out_dir(out)
     cfg_json = config_lib.to_json(cfg)
     ckpt = out / CHECKPOINT
-    resume = resume and ckpt.is_file()
-    _check_resume(cfg, cfg_json, ckpt if resume else None, trainer)   # before any compile
-    trainer = trainer or Trainer(cfg, robot)
+    _check_resume(cfg, cfg_json, ckpt if resume else None, trainer, seed)  # before a compile
+    folder.clear(out, folder.FINAL if resume else folder.RUN_FILES)
+    if trainer is None:
+        if robot is None:
+            say("loading the model")
+            robot = robot_lib.load(dt_s=cfg.sim.dt_s)
+        say("building the env and its start states (compiled, or loaded from the cache)")
+        trainer = Trainer(cfg, robot)
     val_pushes = trainer.validation_pushes(seed) if cfg.train.select_best else None
     state, best, start, rows = _starting_point(trainer, out, ckpt, cfg_json, resume)
     if rows:     # wall clock counts on from the run's earlier calls
@@ -419,10 +381,15 @@ def train(cfg: Config, out: str | os.PathLike, seed: int = 0, resume: bool = Fal
     if val_pushes is not None and best is None:
         # The start, scored before any episode: the table to beat. (The first call of the
         # trial program: its compile is counted in `compile_s` with the first episode's.)
+        say("scoring the start on the validation pushes (the trial program: compiled, or "
+            "loaded from the cache)")
         best = _scored_start(trainer, state, val_pushes)
     t_val0 = time.perf_counter() - t_val0
-    (out / "config.json").write_text(cfg_json)
+    folder.write_text_atomic(out / folder.CONFIG, cfg_json)
     end = cfg.train.episodes if stop_after is None else min(stop_after, cfg.train.episodes)
+    if start < end:
+        say(f"episodes {start + 1}-{end} of {cfg.train.episodes} (the first compiles its "
+            f"programs, or loads them from the cache)")
     bar = (tqdm(total=cfg.train.episodes, initial=start, unit="ep", dynamic_ncols=True)
            if progress else None)
     compile_s = 0.0
@@ -449,18 +416,24 @@ def train(cfg: Config, out: str | os.PathLike, seed: int = 0, resume: bool = Fal
             if on_episode is not None:
                 on_episode(row)
             if keep:
-                _keep(out, cfg, trainer, state, best, done)
+                _keep(out, cfg, trainer, state, best, done, seed)
     if bar is not None:
         bar.close()
     return RunResult(trainer, cfg, state, rows, time.perf_counter() - t_start, compile_s, best)
 
 
 def _check_resume(cfg: Config, cfg_json: str, ckpt: Path | None,
-                  trainer: Trainer | None) -> None:
-    """Refuse, before anything compiles, a checkpoint `ckpt` (None: a fresh run) of another
-    config or past `train.episodes`, and a `trainer` built for another config."""
+                  trainer: Trainer | None, seed: int | None = None) -> None:
+    """Refuse, before anything compiles, a checkpoint `ckpt` (None: a fresh run) that is
+    missing, of another config or seed, or past `train.episodes`, and a `trainer` built for
+    another config."""
     if ckpt is not None:
-        reached = checkpoint.check_config(ckpt, cfg_json)
+        if not ckpt.is_file():
+            try:
+                folder.check_resumable(ckpt.parent, ckpt.name)
+            except ConfigError as err:
+                raise checkpoint.CheckpointError(str(err)) from None
+        reached = checkpoint.check_config(ckpt, cfg_json, seed)
         if reached > cfg.train.episodes:
             raise ConfigError(f"train.episodes={cfg.train.episodes} is fewer than the "
                               f"{reached} episodes {ckpt} has reached")
@@ -503,14 +476,15 @@ def _validated(trainer: Trainer, state: es.ESState, pushes: trial.Pushes, best: 
 
 
 def _keep(out: Path, cfg: Config, trainer: Trainer, state: es.ESState, best: Best | None,
-          done: int) -> None:
-    """The checkpoint after `done` episodes, and the table as it stood, exported
-    (stability_region.py --params takes it): what the region-against-budget curves are
-    drawn from."""
-    checkpoint.save(out / CHECKPOINT, (state, best) if best is not None else state, done,
-                    config_lib.to_json(cfg))
+          done: int, seed: int | None = None) -> None:
+    """The table after `done` episodes, exported (stability_region.py --params takes it:
+    what the region-against-budget curves are drawn from), then the checkpoint: a kill
+    between the two leaves the earlier checkpoint, whose resume writes that snapshot again,
+    the same."""
     export.save(runs.snapshot_path(out, episode=done), cfg, trainer.env.robot,
                 trainer.table(state))
+    checkpoint.save(out / CHECKPOINT, (state, best) if best is not None else state, done,
+                    config_lib.to_json(cfg), seed)
 
 
 class SweepResult(NamedTuple):
@@ -586,20 +560,41 @@ def held_entries(cfg: Config, start: policy.TableParams) -> np.ndarray:
     return held
 
 
-def finish(run: RunResult, out: str | os.PathLike, seed: int, figure: bool = True) -> dict:
-    """Export the table, compare regions (none / default / learned), write summary.json."""
+def finish(run: RunResult, out: str | os.PathLike, seed: int, figure: bool = True,
+           stages: folder.Stages | None = None) -> dict:
+    """Export the table, compare regions (none / default / learned), write summary.json
+    (last: `folder.FINAL`). With `stages`, a line per stage and a bar over the region's
+    blocks of trials."""
     out = Path(out)
+    say = stages or folder.Stages("train", enabled=False)
     trainer, cfg, rows = run.trainer, run.cfg, run.rows
     learned = run.learned
+    say(f"writing the export {out / runs.PARAMS}")
     export.save(out / runs.PARAMS, cfg, trainer.env.robot, learned)
     tables = runs.reference_tables(cfg)
     start = {"default": "default", "zeros": "none"}.get(cfg.train.init, "start")
     if start == "start":                       # an export's table: scored as well
         tables["start"] = start_table(cfg)
     grid = runs.region_grid(cfg, trainer.env)
+    n_push = len(grid.phases) * len(grid.directions_deg) * len(grid.magnitudes_ns)
+    say(f"final region: {len(tables) + 1} tables x {n_push} pushes "
+        f"({len(grid.phases)} phase(s) x {len(grid.directions_deg)} directions x "
+        f"{len(grid.magnitudes_ns)} magnitudes)")
+    bar = (tqdm(total=(len(tables) + 1) * n_push, unit="trial", dynamic_ncols=True)
+           if say.enabled else None)
+
+    def on_block(done, total):
+        bar.update(done - bar.n)
+
     # Through the episodes' own trial program (on the whole mesh): no compile of its own.
-    regions, region_s = runs.final_regions(trainer.env, grid, tables, learned,
-                                           trainer.evaluate)
+    evaluate_fn = (trainer.evaluate if bar is None
+                   else functools.partial(trainer.evaluate, on_block=on_block))
+    try:
+        regions, region_s = runs.final_regions(trainer.env, grid, tables, learned,
+                                               evaluate_fn)
+    finally:
+        if bar is not None:
+            bar.close()
     summary = {
         "episodes": len(rows),
         "trials_per_episode": trainer.trials_per_episode,
@@ -617,8 +612,27 @@ def finish(run: RunResult, out: str | os.PathLike, seed: int, figure: bool = Tru
     }
     if run.best is not None:
         summary["validation"] = validation_summary(run)
+    say("writing summary.json" + (" and stability_region.png" if figure else ""))
     return runs.write_summary(out, summary, regions if figure else None,
                               f"Stability region ({cfg.env.walk}), {len(rows)} episodes")
+
+
+def finished_summary(cfg: Config, out: str | os.PathLike, seed: int) -> dict | None:
+    """The summary.json of the finished run in `out` (its checkpoint at `train.episodes`,
+    of this config and seed, and its finish complete), or None: a resume of it has
+    nothing to train, and would compute the same. Refuses (CheckpointError) as a resume
+    would."""
+    out = Path(out)
+    reached = checkpoint.check_config(out / CHECKPOINT, config_lib.to_json(cfg), seed)
+    try:
+        summary = json.loads((out / runs.SUMMARY).read_text())
+    except (OSError, ValueError):
+        return None
+    if (reached == cfg.train.episodes and isinstance(summary, dict)
+            and summary.get("episodes") == reached and summary.get("seed") == seed
+            and (out / runs.PARAMS).is_file()):
+        return summary
+    return None
 
 
 def validation_summary(run: RunResult) -> dict:
