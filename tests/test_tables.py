@@ -52,6 +52,8 @@ def test_robot_table_is_the_manifests_and_a_bad_manifest_is_refused(tmp_path):
 def test_a_committed_table_loads_for_this_robot_and_steps_the_runtime(robot, name, entry):
     ex = export.load(TABLES / entry["file"], robot)   # the MJCF hash too
     assert ex.policy_kind == "table"
+    for k, want in export.reading_bounds(robot).items():   # the runtime's bounds: this robot's
+        np.testing.assert_array_equal(ex.bounds[k], want, err_msg=f"{name}: bounds {k}")
     start = policy.default_table(export.table_spec(ex))
     moved = [float(np.max(np.abs(np.asarray(a) - np.asarray(b))))
              for a, b in zip(export.table_params(ex), start)]
