@@ -256,7 +256,7 @@ def _still(robot):
 
 @pytest.mark.parametrize("which, bad", CASES)
 def test_after_a_garbage_tick_or_a_burst_the_estimates_are_the_truth(robot, which, bad):
-    """The issue's case: one gyro tick of 1e6 rad/s set θ_IMU to 16,393 rad and drove p_aux
+    """One gyro tick of 1e6 rad/s, believed, would set θ_IMU to 16,393 rad and drive p_aux
     and a capture step for 16 s. Dropped, it changes nothing the next good ticks see: they
     give what they give a controller that never saw it."""
     for n_bad in (1, 25):

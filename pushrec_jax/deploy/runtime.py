@@ -30,7 +30,7 @@ leg encoder (a dropped or garbled packet). Such a tick is dropped: θ_IMU and th
 estimates hold their last values, the high level is not asked (A = 0, so no strategy
 fires), the strategies under way go on by their clocks, and the output says
 `readings_ok=False`; `Controller.bad_ticks` counts them. The bounds drop no tick of the
-MuJoCo C trials (4x the largest readings there before a fall). θ_IMU is kept to roll in
+MuJoCo C trials (3.4x to 4.2x the largest readings there before a fall). θ_IMU is kept to roll in
 [-π, π] and pitch in [-π/2, π/2] (the angles `accel_tilt` gives), so no run of readings
 within the bounds leaves the filter where the accelerometer cannot bring it back. What to
 do when bad ticks keep coming (stop the walk, sit down) is the robot's call. Arguments of
