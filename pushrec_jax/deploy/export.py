@@ -361,8 +361,11 @@ def _read_npz(path) -> dict[str, np.ndarray]:
     path = Path(path)
     if not path.is_file():
         raise ExportError(f"{path}: no such file")
-    with open(path, "rb") as f:
-        zip_magic = f.read(4) == b"PK\x03\x04"
+    try:
+        with open(path, "rb") as f:
+            zip_magic = f.read(4) == b"PK\x03\x04"
+    except OSError as err:
+        raise ExportError(f"{path.name}: not readable: {err.strerror}") from None
     if not zip_magic:     # np.load would take it for a pickle and advise allow_pickle
         raise ExportError(f"{path.name}: not an .npz export (not a zip file)")
     try:
