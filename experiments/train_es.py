@@ -89,7 +89,8 @@ def main(argv=None) -> int:
     try:
         summary = (train.finished_summary(cfg, out, args.seed) if args.resume else None)
         if summary is not None:
-            say(f"{out} holds this run finished: its summary.json (--overwrite starts afresh)")
+            say(f"{out}: this run is finished, its summary.json follows (--overwrite "
+                f"starts afresh)")
         else:
             run = train.train(cfg, out, seed=args.seed, resume=args.resume,
                               overwrite=args.overwrite, progress=not args.no_progress,

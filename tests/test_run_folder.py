@@ -122,3 +122,18 @@ def test_stage_lines_go_to_stderr_with_their_times(capsys):
     assert len(lines) == 2 and lines[0].startswith("train_es [")
     assert lines[0].endswith(" s] loading the model")
     assert "building the env" in lines[1] and "(loading the model: " in lines[1]
+
+
+def test_ppo_resume_is_restore_of_out_itself(tmp_path, capsys):
+    """train_ppo's --resume continues --out; with a --restore of another folder it is one
+    line; a --restore of another run into an --out that holds one needs --overwrite."""
+    d = _old_run(tmp_path / "run")
+    err = _exit_2_one_line(capsys, "train_ppo", ["--out", str(d), "--resume", "--restore",
+                                                 str(tmp_path / "other")])
+    assert "give one" in err
+    err = _exit_2_one_line(capsys, "train_ppo", ["--out", str(d), "--restore",
+                                                 str(tmp_path / "other")])
+    assert "already holds a run" in err
+    err = _exit_2_one_line(capsys, "train_ppo", ["--out", str(d), "--restore", str(d),
+                                                 "--overwrite"])
+    assert "choose one" in err

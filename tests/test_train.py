@@ -388,3 +388,80 @@ def test_run_folder_metrics_reopen_with_the_rows_kept(tmp_path):
         "episode_fitness_first": -0.0, "episode_fitness_last": -1.0}
     assert runs.first_last([], {"x": "fitness"}) == {"x_first": None, "x_last": None}
     assert not list(tmp_path.glob(".*.tmp"))
+
+
+class Killed(Exception):
+    """A kill, simulated in-process at one stage of a run."""
+
+
+def _kill_at(monkeypatch, target, name):
+    def die(*a, **k):
+        raise Killed(name)
+    monkeypatch.setattr(target, name, die)
+
+
+def test_a_run_killed_at_each_stage_resumes_to_the_same_result(full_run, trainer, tiny_cfg,
+                                                              tmp_path, capsys, monkeypatch):
+    """Killed during the episodes, the export and the final region, a run folder is refused
+    without --resume (one line) and resumes to what an uninterrupted run gives; never a
+    summary beside params it does not describe. Then a finished run's `--resume --json` is
+    its summary on stdout, one strict JSON line, with nothing trained or computed."""
+    from pushrec_jax.learn import folder, runs
+
+    _, run = full_run
+    ref = train.finish(run, tmp_path / "ref", seed=3, figure=False)
+    out = tmp_path / "run"
+
+    def stop_at_3(row):
+        if row["episode"] == 2:
+            raise Killed("episodes")
+    with pytest.raises(Killed):                       # killed during the episodes
+        train.train(tiny_cfg, out, seed=3, progress=False, trainer=trainer,
+                    on_episode=stop_at_3)
+    assert checkpoint.check_config(out / "checkpoint.npz", config_lib.to_json(tiny_cfg)) == 2
+    with pytest.raises(ConfigError, match="already holds a run"):
+        train.train(tiny_cfg, out, seed=3, progress=False, trainer=trainer)
+    with pytest.raises(checkpoint.CheckpointError, match="--seed 3"):
+        train.train(tiny_cfg, out, seed=4, resume=True, progress=False, trainer=trainer)
+    for stage, target, name in (("export", train.export, "save"),
+                                ("region", runs, "final_regions")):
+        rest = train.train(tiny_cfg, out, seed=3, resume=True, progress=False,
+                           trainer=trainer)
+        with monkeypatch.context() as m:
+            _kill_at(m, target, name)
+            with pytest.raises(Killed):
+                train.finish(rest, out, seed=3)
+        assert not (out / "summary.json").exists(), stage
+        assert (out / "params.npz").exists() == (stage == "region")
+        assert train.finished_summary(tiny_cfg, out, 3) is None
+    rest = train.train(tiny_cfg, out, seed=3, resume=True, progress=False, trainer=trainer)
+    np.testing.assert_array_equal(np.asarray(rest.state.mean), np.asarray(run.state.mean))
+    assert [r["episode"] for r in rest.rows] == [0, 1, 2, 3]
+    summary = train.finish(rest, out, seed=3)
+    assert summary["area_ns2"] == ref["area_ns2"]
+    for name in export.TABLE_FIELDS:
+        np.testing.assert_array_equal(export.load(out / "params.npz").table[name],
+                                      export.load(tmp_path / "ref" / "params.npz").table[name])
+    assert not list(out.glob(".*tmp*"))
+    # The finished run, resumed from the CLI: its summary again, nothing recomputed.
+    sets = [a for s in TINY for a in ("--set", s)]
+    capsys.readouterr()
+    with monkeypatch.context() as m:
+        _kill_at(m, train, "Trainer")
+        assert load_script("train_es").main([*sets, "--seed", "3", "--out", str(out),
+                                             "--resume", "--json"]) == 0
+    got = capsys.readouterr()
+    assert len(got.out.splitlines()) == 1 and json.loads(got.out) == json.loads(
+        (out / "summary.json").read_text())
+    assert "train_es [" in got.err and "finished" in got.err
+    # Started afresh over it (--overwrite) and killed in its region: none of the old run's
+    # summary or figure survives beside the new run's files.
+    with monkeypatch.context() as m:
+        _kill_at(m, runs, "final_regions")
+        with pytest.raises(Killed):
+            train.finish(train.train(tiny_cfg, out, seed=3, overwrite=True, progress=False,
+                                     trainer=trainer, stop_after=2), out, seed=3)
+    assert set(folder.run_files(out)) == {"config.json", "checkpoint.npz", "metrics.jsonl",
+                                          "metrics.csv", "snapshots", "params.npz"}
+    assert [r["episode"] for r in runs.read_metrics(out)] == [0, 1]
+    assert sorted(p.name for p in (out / "snapshots").iterdir()) == ["episode_0002.npz"]

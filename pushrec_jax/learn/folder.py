@@ -132,4 +132,4 @@ class Stages:
                     if self._last is not None else "")
             print(f"{self.name} [{now - self.t0:6.1f} s] {what}{took}",
                   file=self.stream or sys.stderr, flush=True)
-        self._last = (what.split(" (")[0].rstrip(" .:"), now)
+        self._last = (" ".join(what.split(" (")[0].split()[:3]).rstrip(" .,:"), now)
