@@ -65,7 +65,9 @@ def test_resume_without_a_checkpoint_is_one_line(script, state, tmp_path, capsys
 def test_check_mode_and_clear_keep_a_folder_to_one_run(tmp_path):
     d = _old_run(tmp_path / "run")
     (d / "notes.txt").write_text("mine")                 # not a run file: kept
-    (d / ".summary.json.tmp").write_text("cut")          # a kill's leftover: removed
+    (d / ".summary.json.tmp").write_text("cut")          # a kill's leftovers: removed
+    (d / ".stability_region.tmpab12.png").write_text("cut")
+    (d / ".notes.tmp").write_text("mine")                # not a run file's: kept
     assert folder.run_files(d) == ["config.json", "checkpoint.npz", "metrics.jsonl",
                                    "snapshots", "params.npz", "stability_region.png",
                                    "summary.json"]
@@ -76,9 +78,9 @@ def test_check_mode_and_clear_keep_a_folder_to_one_run(tmp_path):
     folder.check_mode(tmp_path / "missing", resume=False, overwrite=False)
     folder.clear(d, folder.FINAL)                         # a resume: the finish's files go
     assert set(_files(d)) == {"config.json", "checkpoint.npz", "metrics.jsonl", "notes.txt",
-                              "snapshots/episode_0005.npz"}
+                              ".notes.tmp", "snapshots/episode_0005.npz"}
     folder.clear(d)                                        # a fresh start: all of the run
-    assert _files(d) == {"notes.txt": "mine"}
+    assert _files(d) == {"notes.txt": "mine", ".notes.tmp": "mine"}
     folder.check_mode(d, resume=False, overwrite=False)
 
 

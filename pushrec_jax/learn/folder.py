@@ -75,7 +75,8 @@ def check_out_dir(out: str | os.PathLike) -> Path:
 
 
 def clear(out: str | os.PathLike, names=RUN_FILES) -> None:
-    """Remove `names` (files or folders) from `out`, and temporary files a kill left."""
+    """Remove `names` (files or folders) from `out`, and the temporary files of theirs a
+    kill left (`.NAME.*`, `.STEM.tmp*`)."""
     out = Path(out)
     for n in names:
         p = out / n
@@ -83,9 +84,9 @@ def clear(out: str | os.PathLike, names=RUN_FILES) -> None:
             shutil.rmtree(p)
         else:
             p.unlink(missing_ok=True)
-    for p in out.glob(".*.tmp*"):
-        if p.is_file():
-            p.unlink(missing_ok=True)
+        for tmp in (*out.glob(f".{n}.*"), *out.glob(f".{Path(n).stem}.tmp*")):
+            if tmp.is_file():
+                tmp.unlink(missing_ok=True)
 
 
 def replace_atomic(path: str | os.PathLike, write) -> Path:
