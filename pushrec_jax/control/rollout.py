@@ -209,7 +209,9 @@ def make_mjx_walks(robot: Robot, cfg: Config):
 def mujoco_rollout(robot: Robot, cfg: Config, params, commands, inputs, key=None,
                    rules: Rules = Rules()) -> Trace:
     """The same closed loop with MuJoCo C physics (NumPy in, NumPy out); the walk follows
-    `rules` (`make_tick`)."""
+    `rules` (`make_tick`). A step that goes unstable (`physics.mj_step`: MuJoCo would reset
+    the state and go on) ends the rollout as a fall: from its tick on, the trace holds the
+    last stable tick's record (the start's, before any) with `finite` False."""
     spec, m, sim = robot.spec, robot.model, cfg.sim
     if abs(m.opt.timestep - sim.dt_s) > 1e-12:
         raise ValueError(f"model timestep {m.opt.timestep} differs from sim.dt_s {sim.dt_s}")
@@ -236,22 +238,27 @@ def mujoco_rollout(robot: Robot, cfg: Config, params, commands, inputs, key=None
     n = commands.velocity.shape[0]
     keys = jax.random.split(key, n)
     torso = spec.torso_body_id
+
+    def record(out, finite):
+        return Trace(d.xpos[torso].copy(), d.xmat[torso].reshape(3, 3).copy(),
+                     d.subtree_com[torso].copy(), d.site_xpos[spec.sole_site_ids].copy(),
+                     np.asarray(out.ws), np.asarray(out.zmp), np.asarray(out.body),
+                     np.asarray(out.feet), np.asarray(out.clamped), finite,
+                     np.asarray(obs.theta_imu), np.asarray(obs.theta_foot),
+                     np.asarray(wstate.support),
+                     d.xmat[spec.foot_body_ids].reshape(2, 3, 3).copy())
+
     for i in range(n):
         cmd = jax.tree.map(lambda x: x[i], commands)
         inp = jax.tree.map(lambda x: x[i], inputs)
         wstate, out = walk_tick(params, wstate, obs, cmd, inp)
         q_t, kp = np.asarray(out.q_target, np.float64), np.asarray(out.kp_scale, np.float64)
-        for _ in range(sim.substeps):
-            physics.mj_step(m, spec, d, q_t, kp)
+        held = rows[-1] if rows else record(out, True)
+        if any(physics.mj_step(m, spec, d, q_t, kp) for _ in range(sim.substeps)):
+            rows += [held._replace(finite=False)] * (n - i)
+            break
         sstate, obs = sense(params, sstate, d.sensordata.copy(), wstate.support, keys[i])
-        rows.append(Trace(d.xpos[torso].copy(), d.xmat[torso].reshape(3, 3).copy(),
-                          d.subtree_com[torso].copy(), d.site_xpos[spec.sole_site_ids].copy(),
-                          np.asarray(out.ws), np.asarray(out.zmp), np.asarray(out.body),
-                          np.asarray(out.feet), np.asarray(out.clamped),
-                          np.isfinite(d.qpos).all() and np.isfinite(d.qvel).all(),
-                          np.asarray(obs.theta_imu), np.asarray(obs.theta_foot),
-                          np.asarray(wstate.support),
-                          d.xmat[spec.foot_body_ids].reshape(2, 3, 3).copy()))
+        rows.append(record(out, np.isfinite(d.qpos).all() and np.isfinite(d.qvel).all()))
     return Trace(*[np.stack(x) for x in zip(*rows)])
 
 

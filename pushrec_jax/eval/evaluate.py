@@ -128,8 +128,22 @@ def table_controller(cfg, robot, table):
         return runtime.Controller.load(path, robot)
 
 
+class MujocoTrials(NamedTuple):
+    """The record of MuJoCo C trials, (len(phase_ticks), len(pushes_ns)) each."""
+
+    fell: np.ndarray       # bool: fell, or went unstable
+    unstable: np.ndarray   # bool: a MuJoCo C step went unstable (`physics.mj_step`), a fall
+
+
 def mujoco_trials(cfg, controller, pushes_ns, phase_ticks=(0,), robot=None, warmup_s=1.0,
-                  observe=None):
+                  observe=None) -> np.ndarray:
+    """fell (len(phase_ticks), len(pushes_ns)) bool of `mujoco_trial_records`."""
+    return mujoco_trial_records(cfg, controller, pushes_ns, phase_ticks, robot, warmup_s,
+                                observe).fell
+
+
+def mujoco_trial_records(cfg, controller, pushes_ns, phase_ticks=(0,), robot=None,
+                         warmup_s=1.0, observe=None) -> MujocoTrials:
     """Survival of each push in native MuJoCo (`mujoco.mj_step` at `cfg.sim.dt_s`).
 
     The protocol of the MJX trials: from the standing keyframe, `warmup_s` of the bare walk
@@ -142,18 +156,22 @@ def mujoco_trials(cfg, controller, pushes_ns, phase_ticks=(0,), robot=None, warm
     first L come from the start state's latency pipe. No sensor noise is added here.
     `observe(a, b, d, pushed)`, if given, is called after every MuJoCo step of trial (phase
     a, push b) with its `MjData` and whether the push was delivered in that step
-    (`capturability.measure_shed`).
-    Returns fell (len(phase_ticks), len(pushes_ns)) bool.
+    (`capturability.measure_shed`); not after an unstable step.
+    A step that trips one of MuJoCo's instability warnings or leaves a non-finite state
+    (`physics.mj_step`) ends its trial as a fall, flagged `unstable` (MuJoCo would reset
+    the state and go on); a start that went unstable while settling makes every trial from
+    it one. A trial that trips none runs exactly as it would without the check.
     """
     loop = _native_loop(cfg, robot or robot_lib.load(dt_s=cfg.sim.dt_s))
     warm = int(round(warmup_s / loop.dt))
     fell = np.zeros((len(phase_ticks), len(pushes_ns)), bool)
+    unstable = np.zeros_like(fell)
     for a, ph in enumerate(phase_ticks):
         start = _settled(loop, warm + int(ph) + 1)   # as env._make_starts
         for b, push in enumerate(np.asarray(pushes_ns, np.float64)):
             seen = None if observe is None else functools.partial(observe, a, b)
-            fell[a, b] = _native_trial(loop, controller, start, push, seen)
-    return fell
+            fell[a, b], unstable[a, b] = _native_trial(loop, controller, start, push, seen)
+    return MujocoTrials(fell, unstable)
 
 
 class _NativeLoop(NamedTuple):
@@ -197,8 +215,8 @@ def _native_loop(cfg, robot) -> _NativeLoop:
 
 
 def _settled(loop: _NativeLoop, ticks: int):
-    """(MjData, walk state, sensor state, obs) after `ticks` ticks of the bare walk from
-    the standing keyframe: a trial's start."""
+    """(MjData, walk state, sensor state, obs, unstable) after `ticks` ticks of the bare
+    walk from the standing keyframe: a trial's start (`unstable`: a step of it was)."""
     m, spec = loop.model, loop.spec
     d = mujoco.MjData(m)
     d.qpos[:] = spec.qpos_stand
@@ -207,15 +225,21 @@ def _settled(loop: _NativeLoop, ticks: int):
     w, s, obs = state.walk, state.sensors, state.obs
     for _ in range(ticks):
         w, out = loop.walk_tick(w, obs, loop.zero)
-        _physics_tick(loop, d, out)
+        _, unstable = _physics_tick(loop, d, out)
+        if unstable:
+            return d, w, s, obs, True
         s, obs = loop.sense(s, d.sensordata.copy(), w.support)
-    return d, w, s, obs
+    return d, w, s, obs, False
 
 
-def _native_trial(loop: _NativeLoop, controller, start, push, observe=None) -> bool:
-    """Whether the robot falls in one trial from `start` (`_settled`), pushed by `push`
-    (N s, (x, y)) at `loop.push_step`; `observe(d, pushed)` after every MuJoCo step."""
-    d0, w, s, obs = start
+def _native_trial(loop: _NativeLoop, controller, start, push,
+                  observe=None) -> tuple[bool, bool]:
+    """(fell, unstable) of one trial from `start` (`_settled`), pushed by `push` (N s,
+    (x, y)) at `loop.push_step`; `observe(d, pushed)` after every stable MuJoCo step. An
+    unstable step ends the trial: (True, True)."""
+    d0, w, s, obs, unstable = start
+    if unstable:
+        return True, True
     d = mujoco.MjData(loop.model)
     d.qpos[:], d.qvel[:], d.act[:] = d0.qpos, d0.qvel, d0.act
     d.time = 0.0
@@ -230,28 +254,31 @@ def _native_trial(loop: _NativeLoop, controller, start, push, observe=None) -> b
     step_i = 0
     for _ in range(loop.n_ticks):
         w, out = loop.walk_tick(w, obs, inputs)
-        step_i = _physics_tick(loop, d, out, push, step_i, observe)
+        step_i, unstable = _physics_tick(loop, d, out, push, step_i, observe)
+        if unstable:
+            return True, True
         s, obs = loop.sense(s, d.sensordata.copy(), w.support)
         if _fallen(loop, d):
-            return True
+            return True, False
         if controller is not None:
             inputs = _high_level(loop, controller, pipe, d, out, w)
-    return False
+    return False, False
 
 
 def _physics_tick(loop: _NativeLoop, d, out, push=None, step_i: int = 0,
-                  observe=None) -> int:
+                  observe=None) -> tuple[int, bool]:
     """One tick's MuJoCo C steps of the servo law toward the walk's targets `out`, pushed
-    in step `loop.push_step` (counting from `step_i`) when `push` is given; the next
-    step's index."""
+    in step `loop.push_step` (counting from `step_i`) when `push` is given: (the next
+    step's index, unstable). The tick stops at an unstable step (`physics.mj_step`)."""
     q_t, kp = np.asarray(out.q_target, np.float64), np.asarray(out.kp_scale, np.float64)
     for _ in range(loop.substeps):
         pushed = push is not None and step_i == loop.push_step
-        physics.mj_step(loop.model, loop.spec, d, q_t, kp, push if pushed else None)
+        if physics.mj_step(loop.model, loop.spec, d, q_t, kp, push if pushed else None):
+            return step_i + 1, True
         if observe is not None:
             observe(d, pushed)
         step_i += 1
-    return step_i
+    return step_i, False
 
 
 def _fallen(loop: _NativeLoop, d) -> bool:
@@ -287,15 +314,28 @@ def _high_level(loop: _NativeLoop, controller, pipe: list, d, out, w) -> walk.Wa
         arm_offset=jnp.asarray(arms, jnp.float32))
 
 
+class MujocoRegion(NamedTuple):
+    """A region swept in MuJoCo C and which of its trials went unstable (all falls)."""
+
+    region: trial.Region
+    unstable: np.ndarray   # (phases, directions, magnitudes) bool, as `region.survived`
+
+
 def mujoco_region(cfg, controller, grid: trial.Grid, robot=None) -> trial.Region:
     """`trial.stability_region`'s sweep with MuJoCo C physics (see `mujoco_trials`)."""
+    return mujoco_sweep(cfg, controller, grid, robot).region
+
+
+def mujoco_sweep(cfg, controller, grid: trial.Grid, robot=None) -> MujocoRegion:
+    """`mujoco_region` with its trials' `unstable` flags (`mujoco_trial_records`)."""
     d = np.radians(np.asarray(grid.directions_deg))
     mags = np.asarray(grid.magnitudes_ns)
     pushes = np.stack([np.outer(np.cos(d), mags), np.outer(np.sin(d), mags)], -1).reshape(-1, 2)
-    fell = mujoco_trials(cfg, controller, pushes, grid.phases, robot)
+    rec = mujoco_trial_records(cfg, controller, pushes, grid.phases, robot)
     shape = (len(grid.phases), len(grid.directions_deg), len(mags))
-    survived = ~fell.reshape(shape)
+    survived = ~rec.fell.reshape(shape)
     r = trial.largest_survived(mags, survived)
-    return trial.Region(np.asarray(grid.directions_deg), r,
-                        trial.region_area(grid.directions_deg, r), survived,
-                        np.zeros(shape))
+    return MujocoRegion(trial.Region(np.asarray(grid.directions_deg), r,
+                                     trial.region_area(grid.directions_deg, r), survived,
+                                     np.zeros(shape)),
+                        rec.unstable.reshape(shape))

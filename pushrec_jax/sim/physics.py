@@ -87,9 +87,33 @@ def vary_model(mjx_model, spec: RobotSpec, var: Variation):
         geom_friction=mjx_model.geom_friction.at[floor_and_feet, 0].set(var.friction))
 
 
+# MuJoCo C's instability warnings: on a NaN, Inf or huge value in qpos, qvel or qacc it
+# resets the state to the model's qpos0 (`mj_resetData`) and goes on; a bad ctrl is zeroed.
+UNSTABLE_WARNINGS = np.array([int(mujoco.mjtWarning.mjWARN_BADQPOS),
+                              int(mujoco.mjtWarning.mjWARN_BADQVEL),
+                              int(mujoco.mjtWarning.mjWARN_BADQACC),
+                              int(mujoco.mjtWarning.mjWARN_BADCTRL)])
+_log_off = False
+
+
+def mj_log_off() -> None:
+    """MuJoCo C's warning messages go nowhere (by default it prints them and appends them to
+    MUJOCO_LOG.TXT in the working directory); `mj_step` reports an instability itself. The
+    handler is process-wide (`mujoco.set_mju_user_warning`)."""
+    global _log_off
+    mujoco.set_mju_user_warning(lambda msg: None)
+    _log_off = True
+
+
 def mj_step(model: mujoco.MjModel, spec: RobotSpec, data: mujoco.MjData, q_target,
-            kp_scale=1.0, impulse_ns=None) -> None:
-    """The same step in MuJoCo C (NumPy, in place). `impulse_ns` pushes during this step."""
+            kp_scale=1.0, impulse_ns=None) -> bool:
+    """The same step in MuJoCo C (NumPy, in place). `impulse_ns` pushes during this step.
+    Returns whether the step was unstable: it raised one of `UNSTABLE_WARNINGS` (MuJoCo
+    then resets the state: what `data` holds is no longer the trial's), or left a non-finite
+    qpos or qvel, or (a reset) did not advance the time. A stable step is untouched by the
+    check."""
+    if not _log_off:
+        mj_log_off()
     q = data.qpos[spec.qpos_adr]
     err = np.clip(q_target, spec.joint_range[:, 0], spec.joint_range[:, 1]) - q
     data.ctrl[spec.actuator_ids] = np.clip(spec.servo_kp * kp_scale * err,
@@ -97,7 +121,12 @@ def mj_step(model: mujoco.MjModel, spec: RobotSpec, data: mujoco.MjData, q_targe
     data.xfrc_applied[:] = 0.0
     if impulse_ns is not None:
         data.xfrc_applied[spec.torso_body_id, :2] = np.asarray(impulse_ns) / model.opt.timestep
+    warned = data.warning.number[UNSTABLE_WARNINGS]
+    t0 = data.time
     mujoco.mj_step(model, data)
+    return bool((data.warning.number[UNSTABLE_WARNINGS] != warned).any()
+                or data.time < t0 + 0.5 * model.opt.timestep
+                or not (np.isfinite(data.qpos).all() and np.isfinite(data.qvel).all()))
 
 
 def mjx_stand_data(robot, qpos=None):
