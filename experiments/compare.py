@@ -29,6 +29,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from pushrec_jax import jsonout
+
 FIXED_NS = (1.0, 1.5, 2.0)
 
 
@@ -211,9 +213,10 @@ def main(argv=None) -> int:
                 ctl = runtime.Controller.load(path, fine_robot)
             else:
                 ctl = runtime.Controller.load(name, fine_robot)
-            reg = evaluate.mujoco_region(fine, ctl, grids["stop"], fine_robot)
+            reg, unstable = evaluate.mujoco_sweep(fine, ctl, grids["stop"], fine_robot)
             a = float(reg.area_ns2.mean())
             row["area_stand_mujoco_ns2"] = round(a, 3)
+            row["unstable_trials_mujoco"] = int(unstable.sum())
             row["mujoco_retained"] = (round(a / row["area_stand_ns2"], 3)
                                       if row["area_stand_ns2"] > 0 else None)
         mujoco_s = time.perf_counter() - t1
@@ -238,7 +241,7 @@ def main(argv=None) -> int:
               "wall_s": round(time.perf_counter() - t0, 1)}
     if args.figure:
         plot(report, args.figure)
-    text = json.dumps(report)
+    text = jsonout.dumps(report)
     if args.out:
         export_tmp = Path(args.out).with_suffix(".json.tmp")
         export_tmp.write_text(text)

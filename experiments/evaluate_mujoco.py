@@ -11,7 +11,8 @@ The same push trials as training, twice: in MJX at the training time step (the h
 in JAX), and in MuJoCo C (`mujoco.mj_step`) at a finer step (`--dt`, default 0.0005 s) with
 the high level run by the NumPy runtime the robot uses (`pushrec_jax.deploy.runtime`). Prints
 `area_ns2_mjx`, `area_ns2_mujoco` and `retained` (their ratio), and the largest impulse per
-direction in each engine. Both engines use the nominal model (no domain randomisation) and
+direction in each engine; `unstable_trials_mujoco` counts the MuJoCo C trials that went
+unstable (an instability warning or a non-finite state: a fall, `evaluate.mujoco_trials`). Both engines use the nominal model (no domain randomisation) and
 no sensor noise; `--latency-ticks` delays every reading, the walk's and the high level's, by
 that many control ticks in both. Both run one lag for every trial: a table trained over a
 range of lags (`sensors.latency_max_ticks`) is checked at the range's low end,
@@ -27,9 +28,10 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import sys
 import time
+
+from pushrec_jax import jsonout
 
 REFERENCES = ("none", "default")
 
@@ -120,7 +122,7 @@ def main(argv=None) -> int:
     ctl = reference_controller(cfg, robot, pol) if args.params in REFERENCES \
         else runtime.Controller.load(args.params, robot)
     t1 = time.perf_counter()
-    mj_region = evaluate.mujoco_region(fine, ctl, grid, robot)
+    mj_region, unstable = evaluate.mujoco_sweep(fine, ctl, grid, robot)
     t_mj = time.perf_counter() - t1
     a_mjx, a_mj = float(mjx_region.area_ns2.mean()), float(mj_region.area_ns2.mean())
     report = {
@@ -137,11 +139,12 @@ def main(argv=None) -> int:
         "max_impulse_ns_mjx": [round(float(x), 3) for x in mjx_region.max_impulse_ns.min(0)],
         "max_impulse_ns_mujoco": [round(float(x), 3) for x in mj_region.max_impulse_ns.min(0)],
         "trials_per_engine": int(mj_region.survived.size),
+        "unstable_trials_mujoco": int(unstable.sum()),
         "wall_s_mjx": round(t_mjx, 2),
         "wall_s_mujoco": round(t_mj, 2),
     }
     if args.json:
-        print(json.dumps(report))
+        print(jsonout.dumps(report))
     else:
         print(f"area MJX {a_mjx:.3f} N^2 s^2, MuJoCo C {a_mj:.3f} N^2 s^2, retained "
               f"{report['retained']}")

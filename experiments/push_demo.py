@@ -7,13 +7,17 @@
 Direction 0 pushes from behind toward +x, 90 toward +y. With --recovery the trial runs the
 walk controller (STOP, or walking with --walk) and the high-level table in MJX: `none` is the
 bare walk, `default` the hand-tuned table, PATH.npz a table exported by train_es.py (its
-table spec is taken from the file). Prints one JSON object with --json.
+table spec is taken from the file). Prints one JSON object with --json (strict JSON).
+
+A step that blows the physics up ends the trial as a fall, `"unstable": true`, with
+`unstable_time_s` its time: in MuJoCo C one that trips an instability warning (MuJoCo would
+reset the robot to its keyframe and go on), in MJX one that leaves a non-finite state. The
+trial's tilt and height are then those of the steps before it, never NaN.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 import time
@@ -22,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from pushrec_jax import config as config_lib
+from pushrec_jax import jsonout
 
 # A fall: torso tilted past 45 deg or torso origin below half its standing height.
 FALL_TILT_DEG = 45.0
@@ -68,6 +73,8 @@ def parse_args(argv):
 
 
 def run_mujoco(robot, n_steps, push_step, impulse):
+    """(torso height, torso zz, stable) per MuJoCo C step; the run stops at the first
+    unstable step (`physics.mj_step`), the steps from it on marked not stable."""
     import mujoco
 
     from pushrec_jax.sim import physics
@@ -76,15 +83,19 @@ def run_mujoco(robot, n_steps, push_step, impulse):
     d = mujoco.MjData(m)
     d.qpos[:] = spec.qpos_stand
     mujoco.mj_forward(m, d)
-    height, zz = np.empty(n_steps), np.empty(n_steps)
+    height, zz = np.full(n_steps, np.nan), np.full(n_steps, np.nan)
+    stable = np.zeros(n_steps, bool)
     for i in range(n_steps):
-        physics.mj_step(m, spec, d, spec.q_stand, 1.0, impulse if i == push_step else None)
+        if physics.mj_step(m, spec, d, spec.q_stand, 1.0, impulse if i == push_step else None):
+            break
         height[i] = d.xpos[spec.torso_body_id, 2]
         zz[i] = d.xmat[spec.torso_body_id, 8]
-    return height, zz
+        stable[i] = True
+    return height, zz, stable
 
 
 def run_mjx(robot, n_steps, push_step, impulse):
+    """(torso height, torso zz, stable: the state is finite) per MJX step."""
     import jax
     import jax.numpy as jnp
 
@@ -93,14 +104,38 @@ def run_mjx(robot, n_steps, push_step, impulse):
     spec, model = robot.spec, robot.mjx_model
     q_target = jnp.asarray(spec.q_stand, jnp.float32)
 
-    def body(data, i):
-        imp = jnp.where(i == push_step, jnp.asarray(impulse, jnp.float32), 0.0)
-        data = physics.mjx_step(model, spec, data, q_target, 1.0, imp)
-        return data, (data.xpos[spec.torso_body_id, 2], data.xmat[spec.torso_body_id, 2, 2])
+    def body(carry, i):
+        data, imp, at = carry
+        data = physics.mjx_step(model, spec, data, q_target, 1.0, jnp.where(i == at, imp, 0.0))
+        ok = jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel))
+        return (data, imp, at), (data.xpos[spec.torso_body_id, 2],
+                                 data.xmat[spec.torso_body_id, 2, 2], ok)
 
-    rollout = jax.jit(lambda d: jax.lax.scan(body, d, jnp.arange(n_steps))[1])
-    height, zz = rollout(physics.mjx_stand_data(robot))
-    return np.asarray(height), np.asarray(zz)
+    # The push is an argument: one program (per --seconds) for every push.
+    rollout = jax.jit(lambda d, imp, at: jax.lax.scan(body, (d, imp, at),
+                                                      jnp.arange(n_steps))[1])
+    height, zz, ok = rollout(physics.mjx_stand_data(robot), jnp.asarray(impulse, jnp.float32),
+                             jnp.asarray(push_step, jnp.int32))
+    return np.asarray(height), np.asarray(zz), np.asarray(ok)
+
+
+def outcome(height, zz, stable, dt_s, torso_height_m) -> dict:
+    """The trial's report from per-step torso height, torso zz and `stable` (the step left
+    a sound state): the steps from the first unstable one on do not count, and it is a
+    fall; tilt and height are those of the stable steps before it (null if none)."""
+    bad = np.flatnonzero(~np.asarray(stable, bool))
+    end = int(bad[0]) if bad.size else len(height)
+    h, z = np.asarray(height, float)[:end], np.asarray(zz, float)[:end]
+    tilt_deg = np.degrees(np.arccos(np.clip(z, -1.0, 1.0)))
+    fell = bool(bad.size or np.any(tilt_deg > FALL_TILT_DEG)
+                or np.any(h < FALL_HEIGHT_FRACTION * torso_height_m))
+    return {
+        "fell": fell,
+        "unstable": bool(bad.size),
+        "unstable_time_s": round((end + 1) * dt_s, 6) if bad.size else None,
+        "max_tilt_deg": round(float(tilt_deg.max()), 3) if end else None,
+        "final_height_m": round(float(h[-1]), 4) if end else None,
+    }
 
 
 def load_table(name, spec):
@@ -177,16 +212,11 @@ def main(argv=None) -> int:
                       **run_recovery(args, cfg, impulse))
     else:
         run = run_mjx if args.engine == "mjx" else run_mujoco
-        height, zz = run(robot, n_steps, push_step, impulse)
-        tilt_deg = np.degrees(np.arccos(np.clip(zz, -1.0, 1.0)))
-        fell = bool(np.any(tilt_deg > FALL_TILT_DEG)
-                    or np.any(height < FALL_HEIGHT_FRACTION * robot.spec.torso_height_m)
-                    or not np.all(np.isfinite(height)))
-        report.update(fell=fell, max_tilt_deg=round(float(np.nanmax(tilt_deg)), 3),
-                      final_height_m=round(float(height[-1]), 4))
+        report.update(outcome(*run(robot, n_steps, push_step, impulse), dt,
+                              robot.spec.torso_height_m))
     report["wall_s"] = round(time.perf_counter() - t0, 2)
     if args.json:
-        print(json.dumps(report))
+        print(jsonout.dumps(report))
     else:
         for k, v in report.items():
             print(f"{k:>15}: {v}")
