@@ -35,6 +35,7 @@ def test_tiny_grid_in_both_engines(robot, tmp_path):
     assert small["params"] == "default" and small["walk"] == "stop"
     assert small["max_impulse_ns_mjx"] == [0.4] * 4 == small["max_impulse_ns_mujoco"]
     assert small["retained"] == 1.0 and small["dt_mujoco_s"] == 0.0005
+    assert small["unstable_trials_mujoco"] == 0   # normal trials trip no instability
     out = _run(str(path), "--directions", "4", "--magnitudes", "1", "--max-ns", "4.0", "--json")
     big = json.loads(out.stdout)
     assert big["area_ns2_mujoco"] == 0.0 == big["area_ns2_mjx"] and big["retained"] is None
@@ -143,3 +144,27 @@ def test_runtime_gets_its_readings_latency_ticks_late(robot):
     assert not fell.any() and len(seen) == len(ends) == 10
     np.testing.assert_array_equal(np.array(seen[lag:]), np.array(ends[:-lag]))
     assert not np.allclose(seen[0], ends[0])      # a reading from before the push
+
+
+def test_an_unstable_trial_is_a_fall_flagged_and_counted(robot):
+    """A push that trips MuJoCo's instability guard (which would reset the robot to its
+    keyframe and go on, a false survival) ends its trial as a fall, flagged `unstable`; the
+    sweep's record counts it; the trials beside it run as they would without the check."""
+    import numpy as np
+
+    from pushrec_jax.eval import evaluate
+    from pushrec_jax.task import trial
+
+    cfg = config_lib.apply_overrides(config_lib.Config(), [
+        "env.trial_s=0.2", "push.time_s=0.1"]).validate()
+    rec = evaluate.mujoco_trial_records(cfg, None, [[1e6, 0.0], [0.3, 0.0], [0.0, 1e3]],
+                                        robot=robot, warmup_s=0.1)
+    np.testing.assert_array_equal(rec.fell, [[True, False, True]])
+    np.testing.assert_array_equal(rec.unstable, [[True, False, True]])
+    np.testing.assert_array_equal(
+        evaluate.mujoco_trials(cfg, None, [[1e6, 0.0]], robot=robot, warmup_s=0.1), [[True]])
+    grid = trial.Grid((0.0, 120.0, 240.0), (0.3, 1e6))
+    region, unstable = evaluate.mujoco_sweep(cfg, None, grid, robot)
+    assert unstable.shape == region.survived.shape == (1, 3, 2)
+    assert unstable[..., 1].all() and not unstable[..., 0].any()
+    np.testing.assert_allclose(region.max_impulse_ns, [[0.3] * 3])

@@ -20,7 +20,7 @@ def test_mujoco_engine_reports_json():
     out = _run("--engine", "mujoco", "--seconds", "1", "--impulse-ns", "0.3", "--json")
     assert out.returncode == 0, out.stderr
     report = json.loads(out.stdout)
-    assert report["fell"] is False
+    assert report["fell"] is False and report["unstable"] is False
     assert 0.5 < report["max_tilt_deg"] < 10
     assert 0.35 < report["final_height_m"] < 0.38
 
