@@ -78,6 +78,7 @@ def main(argv=None) -> int:
     from pushrec_jax.learn import checkpoint, runs, train
 
     enable_compilation_cache()
+    say.note = train.compile_note()
     if args.distributed:
         import jax
 

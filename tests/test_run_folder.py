@@ -124,6 +124,12 @@ def test_stage_lines_go_to_stderr_with_their_times(capsys):
     assert len(lines) == 2 and lines[0].startswith("train_es [")
     assert lines[0].endswith(" s] loading the model")
     assert "building the env" in lines[1] and "(loading the model: " in lines[1]
+    say.note = lambda: "programs: 2 compiled"
+    say("episodes 1-4 of 4 (the first compiles)")
+    say("final region: 3 tables")
+    lines = capsys.readouterr().err.splitlines()
+    assert lines[0].endswith("(building the env: 0.0 s; programs: 2 compiled)"), lines
+    assert lines[1].endswith("(episodes 1-4 of 4: 0.0 s; programs: 2 compiled)"), lines
 
 
 def test_ppo_resume_is_restore_of_out_itself(tmp_path, capsys):

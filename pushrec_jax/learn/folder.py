@@ -116,21 +116,23 @@ def write_text_atomic(path: str | os.PathLike, text: str) -> Path:
 
 class Stages:
     """One line on stderr as each stage of a run starts, with the seconds since the run's
-    start (`t0`, perf_counter) and how long the stage before took. Silent when not
+    start (`t0`, perf_counter) and how long the stage before took, with `note()`'s words
+    on it (e.g. the programs it compiled or loaded from the cache). Silent when not
     `enabled`; never on stdout (a `--json` line is stdout's only)."""
 
     def __init__(self, name: str, enabled: bool = True, t0: float | None = None,
-                 stream=None):
-        self.name, self.enabled = name, enabled
+                 stream=None, note=None):
+        self.name, self.enabled, self.note = name, enabled, note
         self.t0 = time.perf_counter() if t0 is None else t0
         self.stream = stream
         self._last: tuple[str, float] | None = None
 
     def __call__(self, what: str) -> None:
         now = time.perf_counter()
+        note = self.note() if self.note is not None else ""
         if self.enabled:
-            took = (f"  ({self._last[0]}: {now - self._last[1]:.1f} s)"
-                    if self._last is not None else "")
+            took = (f"  ({self._last[0]}: {now - self._last[1]:.1f} s"
+                    f"{'; ' + note if note else ''})" if self._last is not None else "")
             print(f"{self.name} [{now - self.t0:6.1f} s] {what}{took}",
                   file=self.stream or sys.stderr, flush=True)
-        self._last = (" ".join(what.split(" (")[0].split()[:3]).rstrip(" .,:"), now)
+        self._last = (what.split(" (")[0].split(":")[0].strip(), now)

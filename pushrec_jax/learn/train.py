@@ -422,6 +422,31 @@ def train(cfg: Config, out: str | os.PathLike, seed: int = 0, resume: bool = Fal
     return RunResult(trainer, cfg, state, rows, time.perf_counter() - t_start, compile_s, best)
 
 
+def compile_note() -> Callable[[], str]:
+    """A `folder.Stages` note: how many XLA programs were compiled and how many loaded from
+    JAX's persistent cache since the last call ("" for none). Listens to JAX's monitoring
+    events from the first call on (programs too small for the cache are not counted)."""
+    events = {"/jax/compilation_cache/compile_requests_use_cache": "asked",
+              "/jax/compilation_cache/cache_hits": "cached"}
+    count = {"asked": 0, "cached": 0}
+
+    def listen(event, **_):
+        if event in events:
+            count[events[event]] += 1
+
+    jax.monitoring.register_event_listener(listen)
+    seen = dict(count)
+
+    def note() -> str:
+        cached = count["cached"] - seen["cached"]
+        compiled = count["asked"] - seen["asked"] - cached
+        seen.update(count)
+        said = ([f"{compiled} compiled"] * bool(compiled)
+                + [f"{cached} from the cache"] * bool(cached))
+        return f"programs: {', '.join(said)}" if said else ""
+    return note
+
+
 def _check_resume(cfg: Config, cfg_json: str, ckpt: Path | None,
                   trainer: Trainer | None, seed: int | None = None) -> None:
     """Refuse, before anything compiles, a checkpoint `ckpt` (None: a fresh run) that is
@@ -569,7 +594,7 @@ def finish(run: RunResult, out: str | os.PathLike, seed: int, figure: bool = Tru
     say = stages or folder.Stages("train", enabled=False)
     trainer, cfg, rows = run.trainer, run.cfg, run.rows
     learned = run.learned
-    say(f"writing the export {out / runs.PARAMS}")
+    say(f"writing the export ({runs.PARAMS})")
     export.save(out / runs.PARAMS, cfg, trainer.env.robot, learned)
     tables = runs.reference_tables(cfg)
     start = {"default": "default", "zeros": "none"}.get(cfg.train.init, "start")
