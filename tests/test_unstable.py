@@ -123,3 +123,23 @@ def test_mjx_and_mujoco_c_agree_on_absurd_pushes(robot, mjx_chunk):
         assert mjx["fell"] is True and c["fell"] is True, (impulse, mjx, c)
         if impulse >= 1000:
             assert mjx["unstable"] and c["unstable"], (impulse, mjx, c)
+
+
+def test_mujoco_rollout_ends_as_a_fall_where_the_physics_blows_up(robot):
+    """A model that blows up at once (negative joint damping): MuJoCo C would reset it to
+    its keyframe every time and the walk would look finite and upright throughout."""
+    import copy
+    import dataclasses
+
+    from pushrec_jax import config as config_lib
+    from pushrec_jax.control import rollout, walk
+
+    cfg = config_lib.Config()
+    model = copy.deepcopy(robot.model)
+    model.dof_damping[6:] = -50.0
+    params = walk.walk_params(cfg.walk, robot.spec)
+    cmd, inp = rollout.constant_schedule(20, walk.WalkCommand.make(0.0, 0.0, 0.0, False))
+    tr = rollout.mujoco_rollout(dataclasses.replace(robot, model=model), cfg, params, cmd, inp)
+    assert len(tr.finite) == 20 and not np.asarray(tr.finite).any()
+    s = rollout.summarize(tr, cmd, 1.0 / cfg.sim.control_hz, robot.spec.torso_height_m)
+    assert s["fell"] is True and np.isfinite(s["final_height_m"])
