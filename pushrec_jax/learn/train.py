@@ -42,7 +42,7 @@ from pushrec_jax.sim import robot as robot_lib
 from pushrec_jax.task import trial
 from pushrec_jax.task.env import PushRecoveryEnv
 
-# The presets and the config checks that need no JAX live in `presets`; here as before.
+# The presets and the config checks that need no JAX (`presets`), re-exported.
 PRESETS, preset_config = presets.PRESETS, presets.preset_config
 check_init, init_table_spec = presets.check_init, presets.init_table_spec
 
