@@ -51,7 +51,7 @@ def parse(argv):
     p.add_argument("--directions", type=int, default=16)
     p.add_argument("--max-ns", type=float, default=3.0)
     p.add_argument("--magnitudes", type=int, default=15)
-    p.add_argument("--phases", type=int, default=4, help="walk phases when walking")
+    p.add_argument("--phases", type=int, default=4, help="walk phases when walking (>= 1)")
     p.add_argument("--trial-s", type=float, default=None,
                    help="trial length, s (default: the export's env.trial_s, the paper's 2)")
     p.add_argument("--latency-ticks", type=int, default=None,
@@ -82,6 +82,8 @@ def parse(argv):
             raise ConfigError(f"--dt must be positive, got {args.dt}")
         if args.directions < 3 or args.magnitudes < 1 or not args.max_ns > 0:
             raise ConfigError("need --directions >= 3, --magnitudes >= 1, --max-ns > 0")
+        if args.phases < 1:
+            raise ConfigError(f"--phases must be at least 1, got {args.phases}")
         fine = dataclasses.replace(cfg, sim=dataclasses.replace(cfg.sim, dt_s=args.dt))
         fine.validate()
         cfg.validate()

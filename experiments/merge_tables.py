@@ -37,6 +37,9 @@ def main(argv=None) -> int:
     out = Path(args.out)
     if out.suffix != ".npz":
         p.exit(2, f"merge_tables: --out {out}: must end in .npz\n")
+    for flag, path in (("--standing", args.standing), ("--walking", args.walking)):
+        if not Path(path).is_file():   # before --out's folder is made: a refusal leaves nothing
+            p.exit(2, f"merge_tables: {flag} {path}: no such file\n")
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
     except OSError as err:

@@ -77,6 +77,9 @@ def test_bad_input_exits_2(tmp_path):
         out = _run(str(good), "--trial-s", value)
         assert out.returncode == 2 and message in out.stderr \
             and out.stderr.strip().count("\n") == 0, out.stderr
+    out = _run("default", "--walk", "forward", "--phases", "0")
+    assert out.returncode == 2 and "--phases must be at least 1" in out.stderr \
+        and out.stderr.strip().count("\n") == 0, out.stderr
     out = _run(str(good), "--latency-ticks", "4")
     assert out.returncode == 2 and "sensors.latency_ticks must be 0..3" in out.stderr \
         and out.stderr.strip().count("\n") == 0, out.stderr

@@ -108,6 +108,16 @@ def test_bad_input_exits_2_with_one_line(exports, tmp_path, case, message, capsy
     assert not Path(out).exists() or case == "bad_out"
 
 
+def test_a_missing_input_leaves_no_output_folder(exports, tmp_path, capsys):
+    paths, _ = exports
+    out = tmp_path / "new" / "m.npz"
+    with pytest.raises(SystemExit) as err:
+        merge_tables.main(["--standing", str(tmp_path / "nothing.npz"),
+                           "--walking", str(paths["walking"]), "--out", str(out)])
+    assert err.value.code == 2 and "--standing" in capsys.readouterr().err
+    assert not out.parent.exists()
+
+
 def test_walking_table_without_ws_axis_is_refused(exports, robot, tmp_path):
     small = export.save(tmp_path / "s2.npz", config_lib.Config(), robot,
                         table(4, TABLE_PRESETS["small"]))
