@@ -248,19 +248,23 @@ def robot_mjcf(robot) -> Path:
     return Path(robot.spec.description.mjcf)
 
 
-def write_npz_atomic(path: str | os.PathLike, arrays: dict) -> Path:
-    """`np.savez` through a temporary file in the same folder, flushed, then renamed over
-    `path`: a crash mid-write leaves any previous file intact."""
+def replace_atomic(path: str | os.PathLike, write, prefix: str | None = None,
+                   suffix: str | None = None) -> Path:
+    """`write(tmp_path)` to a temporary file beside `path`, flushed to disk, then renamed
+    over `path`: a crash mid-write leaves any previous file intact. The temporary file is
+    `.{stem}.tmp*{suffix}` unless `prefix` / `suffix` say otherwise (the same suffix by
+    default, so writers that go by it still can). Every atomic file of the project comes
+    through here: exports, checkpoints, the run folder's files."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.tmp" if prefix is None else prefix,
+                               suffix=path.suffix if suffix is None else suffix,
+                               dir=path.parent)
+    os.close(fd)
     try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, **arrays)
-            f.flush()
+        write(Path(tmp))
+        with open(tmp, "rb+") as f:
             os.fsync(f.fileno())
-        # mkstemp makes the file 0600: give it the mode a plain open() would (umask).
-        umask = os.umask(0)
+        umask = os.umask(0)          # mkstemp makes 0600: the mode a plain open() gives
         os.umask(umask)
         os.chmod(tmp, 0o666 & ~umask)
         os.replace(tmp, path)
@@ -268,6 +272,18 @@ def write_npz_atomic(path: str | os.PathLike, arrays: dict) -> Path:
         Path(tmp).unlink(missing_ok=True)
         raise
     return path
+
+
+def write_npz_atomic(path: str | os.PathLike, arrays: dict) -> Path:
+    """`np.savez` of `arrays` to `path` through `replace_atomic` (its folder made first)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+
+    def write(tmp: Path) -> None:
+        with open(tmp, "wb") as f:   # a file object: savez would add ".npz" to the name
+            np.savez(f, **arrays)
+
+    return replace_atomic(path, write, prefix=f".{path.name}.", suffix=".tmp")
 
 
 def save(path: str | os.PathLike, cfg, robot, policy) -> Path:

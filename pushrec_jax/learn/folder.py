@@ -14,11 +14,11 @@ from __future__ import annotations
 import os
 import shutil
 import sys
-import tempfile
 import time
 from pathlib import Path
 
 from pushrec_jax.config import ConfigError
+from pushrec_jax.deploy.export import replace_atomic  # noqa: F401  (folder.replace_atomic)
 
 CONFIG = "config.json"
 CHECKPOINT = "checkpoint.npz"              # ES (`train`)
@@ -87,27 +87,6 @@ def clear(out: str | os.PathLike, names=RUN_FILES) -> None:
         for tmp in (*out.glob(f".{n}.*"), *out.glob(f".{Path(n).stem}.tmp*")):
             if tmp.is_file():
                 tmp.unlink(missing_ok=True)
-
-
-def replace_atomic(path: str | os.PathLike, write) -> Path:
-    """`write(tmp_path)` to a temporary file beside `path` (same suffix, so writers that
-    go by it still can), flushed to disk, then renamed over `path`."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.tmp", suffix=path.suffix,
-                               dir=path.parent)
-    os.close(fd)
-    try:
-        write(Path(tmp))
-        with open(tmp, "rb+") as f:
-            os.fsync(f.fileno())
-        umask = os.umask(0)          # mkstemp makes 0600: the mode a plain open() gives
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
 
 
 def write_text_atomic(path: str | os.PathLike, text: str) -> Path:

@@ -20,7 +20,6 @@ from __future__ import annotations
 import dataclasses
 import functools
 import json
-import os
 import pickle
 import shutil
 import time
@@ -166,13 +165,11 @@ def save_brax_params(path, step: int, params, hidden) -> Path:
     path = Path(path)
     blob = {"format": _PARAMS_FORMAT, "version": 1, "step": int(step),
             "hidden": [int(h) for h in hidden], "params": jax.device_get(params)}
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "wb") as f:
-        pickle.dump(blob, f)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-    return path
+    def write(tmp: Path) -> None:
+        with open(tmp, "wb") as f:
+            pickle.dump(blob, f)
+
+    return export.replace_atomic(path, write, prefix=f".{path.name}.", suffix=".tmp")
 
 
 class Restored(NamedTuple):
