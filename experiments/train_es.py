@@ -94,9 +94,10 @@ def main(argv=None) -> int:
     say("importing JAX, MuJoCo and the trainer")
     from pushrec_jax import jsonout
     from pushrec_jax.config import ConfigError
-    from pushrec_jax.jaxsetup import enable_compilation_cache
+    from pushrec_jax.jaxsetup import deterministic_gpu_ops, enable_compilation_cache
     from pushrec_jax.learn import checkpoint, runs, train
 
+    deterministic_gpu_ops()     # the same seed, the same table ($XLA_FLAGS may say otherwise)
     enable_compilation_cache()
     say.note = train.compile_note()
     if args.distributed:

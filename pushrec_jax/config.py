@@ -403,6 +403,12 @@ class TrainConfig:
     # (the reference engine, through the robot runtime; each walk of the run, one process
     # per walk phase), into summary.json's `mujoco`. None: not scored.
     mujoco_dt_s: float | None = None
+    # Stop the episode loop after the first episode that ends this many seconds into the
+    # run (compile, start states and validation included; a resumed run's earlier calls
+    # count): that episode is validated and checkpointed as the last, and the run is
+    # finished as after `episodes`. Time to quality: a table for a wall-clock budget. None:
+    # the episodes alone.
+    time_budget_s: float | None = None
     shards: int = 0                    # chunks each episode's trials are cut into, a
                                        # multiple of the devices (0: one per device, the
                                        # fastest); the trials on 1 and D devices match bit
@@ -431,6 +437,11 @@ class TrainConfig:
                                   and math.isfinite(v) and v > 0):
             raise ConfigError(f"train.mujoco_dt_s must be a positive time step in s or "
                               f"null, got {v!r}")
+        v = self.time_budget_s
+        if v is not None and not (isinstance(v, (int, float)) and not isinstance(v, bool)
+                                  and math.isfinite(v) and v > 0):
+            raise ConfigError(f"train.time_budget_s must be a positive number of seconds "
+                              f"or null, got {v!r}")
         if not isinstance(self.select_best, bool):
             raise ConfigError(f"train.select_best must be true or false, got "
                               f"{self.select_best!r}")

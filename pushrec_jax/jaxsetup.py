@@ -41,6 +41,19 @@ def guard_cpu_thread_pool() -> None:
         os.environ["XLA_FLAGS"] = f"{flags} {EIGEN_FLAG}".strip()
 
 
+GPU_DETERMINISM_FLAG = "--xla_gpu_deterministic_ops=true"
+
+
+def deterministic_gpu_ops() -> None:
+    """Add `GPU_DETERMINISM_FLAG` to $XLA_FLAGS unless the flag is already there (either
+    value): on a GPU, XLA's reductions and scatters then add in a fixed order, so the same
+    seed trains the same table on the same card (docs/PERFORMANCE.md: what it costs). CPUs
+    are deterministic anyway; the flag changes nothing there. Before JAX's backend starts."""
+    flags = os.environ.get("XLA_FLAGS", "")
+    if "xla_gpu_deterministic_ops" not in flags:
+        os.environ["XLA_FLAGS"] = f"{flags} {GPU_DETERMINISM_FLAG}".strip()
+
+
 _LINALG_INSTALLED = False
 
 

@@ -102,6 +102,25 @@ def test_a_finished_run_resumed_with_more_episodes_goes_on(full_run, trainer, ti
     assert trainer.compilations() == 3
 
 
+def test_a_time_budget_ends_the_run_and_a_resume_goes_on(full_run, trainer, tmp_path):
+    """train.time_budget_s: the episode that ends past the budget is the last, validated and
+    checkpointed; the table is the uninterrupted run's at that episode, and a resume with a
+    larger budget (the same run) goes on to the same table."""
+    _, run = full_run
+    spent = train.preset_config("quick", TINY + ["train.time_budget_s=1e-6"])
+    part = train.train(spent, tmp_path, seed=3, progress=False, trainer=trainer)
+    assert [r["episode"] for r in part.rows] == [0]
+    assert part.rows[0]["validation_fitness"] is not None
+    assert (tmp_path / "snapshots").is_dir() and checkpoint.check_config(
+        tmp_path / "checkpoint.npz", config_lib.to_json(spent), 3) == 1
+    more = train.preset_config("quick", TINY + ["train.time_budget_s=1e6"])
+    rest = train.train(more, tmp_path, seed=3, resume=True, progress=False, trainer=trainer)
+    np.testing.assert_array_equal(np.asarray(rest.state.mean), np.asarray(run.state.mean))
+    assert [r["episode"] for r in rest.rows] == [0, 1, 2, 3]
+    summary = train.finish(rest, tmp_path, seed=3, figure=False)
+    assert summary["time_budget_s"] == 1e6 and summary["episodes"] == 4
+
+
 def test_export_round_trip_is_exact(full_run, trainer, robot, tmp_path):
     _, run = full_run
     table = trainer.table(run.state)

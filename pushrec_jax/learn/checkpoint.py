@@ -45,9 +45,10 @@ def save(path: str | os.PathLike, state, episode: int, config_json: str,
 
 
 def same_run(config_a: str, config_b: str) -> bool:
-    """Whether two configs (JSON) describe one run: equal but for `train.episodes`, which
-    only says where the loop stops (episode keys, the optimiser and its hyper-parameters do
-    not depend on it), so a finished run resumed with more episodes goes on. Both are read
+    """Whether two configs (JSON) describe one run: equal but for `train.episodes` and
+    `train.time_budget_s`, which only say where the loop stops (episode keys, the optimiser
+    and its hyper-parameters do not depend on them), so a finished run resumed with more
+    episodes (or seconds) goes on. Both are read
     as this code reads a config, so a field or section a checkpoint's config lacks counts
     at its default."""
 
@@ -58,6 +59,7 @@ def same_run(config_a: str, config_b: str) -> bool:
         except (config_lib.ConfigError, TypeError, AttributeError):
             pass              # not a config this code can read: compared as written
         d.get("train", {}).pop("episodes", None)
+        d.get("train", {}).pop("time_budget_s", None)
         return d
     return key(config_a) == key(config_b)
 

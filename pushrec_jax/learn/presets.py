@@ -51,22 +51,24 @@ PRESETS: dict[str, list[str]] = {
             "es.trials=4096", "es.sigma=0.2", "es.learning_rate=0.05",
             "es.optimizer=adam", "train.episodes=100", "train.region_magnitudes=20"],
     # The robot's table in one run on one GPU: the gpu preset's table and optimiser, from
-    # the hand-tuned table, pushed standing and walking forward in every episode (half of
-    # the pushes each: env.walk=mixed), trained at dt 0.004 and handed over by its region
-    # at the scoring dt 0.002 (standing + walking, the 16 x 15 grid), validated every 10
-    # episodes; the handed-over table is then scored in MuJoCo C at dt 0.0005, the
-    # reference engine (one process per walk phase, on the host's cores). On the CPU,
+    # the hand-tuned table, pushed standing and walking forward in every episode (env.walk=
+    # mixed, 40 % of the pushes standing), 16,384 trials an episode (32 pushes for each of
+    # 512 candidates), Adam at half of sigma (the OpenES ratio), trained at dt 0.004 for
+    # 450 s of wall time (compile included) and handed over by its region at the scoring
+    # dt 0.002 (standing + walking, the 16 x 15 grid), validated every 10 episodes; the
+    # handed-over table is then scored in MuJoCo C at dt 0.0005, the reference engine (one
+    # process per walk phase, on the host's cores). docs/RESULTS.md: its runs. On the CPU,
     # shrink it: --preset robot --set es.candidates=8 --set es.trials=32 --set
     # train.episodes=2 --set train.checkpoint_every=1 --set train.region_magnitudes=4
     # --set train.region_phases=1 (tests/test_train_robot.py).
     "robot": ["sim.dt_s=0.004", "table.imu_edges=[0.05,0.15]", "table.gyro_edges=[0.5,1.5]",
               "table.foot_edges=[0.05]", "table.use_ws=true", "table.use_ps_hip=true",
               "table.use_ps_step=true", "es.algorithm=openes", "es.candidates=512",
-              "es.trials=8192", "es.sigma=0.2", "es.learning_rate=0.05", "es.optimizer=adam",
-              "env.walk=mixed", "env.stand_share=0.5", "train.episodes=150",
-              "train.checkpoint_every=10", "train.validation=region",
-              "train.validation_dt_s=0.002", "train.region_magnitudes=15",
-              "train.mujoco_dt_s=0.0005"],
+              "es.trials=16384", "es.sigma=0.2", "es.learning_rate=0.1", "es.optimizer=adam",
+              "env.walk=mixed", "env.stand_share=0.4", "train.episodes=1000",
+              "train.time_budget_s=450", "train.checkpoint_every=10",
+              "train.validation=region", "train.validation_dt_s=0.002",
+              "train.region_magnitudes=15", "train.mujoco_dt_s=0.0005"],
 }
 
 def preset_config(name: str, overrides: list[str] = (), base: Config | None = None) -> Config:

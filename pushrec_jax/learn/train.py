@@ -468,7 +468,9 @@ def train(cfg: Config, out: str | os.PathLike, seed: int = 0, resume: bool = Fal
             if ep == start:
                 compile_s = dt + t_val0
             done = ep + 1
-            keep = done % cfg.train.checkpoint_every == 0 or done == end
+            budget = cfg.train.time_budget_s
+            spent = budget is not None and time.perf_counter() - t_start >= budget
+            keep = done % cfg.train.checkpoint_every == 0 or done == end or spent
             val = {}
             if keep and val_pushes is not None:
                 val, best = _validated(trainer, state, val_pushes, best, done)
@@ -482,6 +484,9 @@ def train(cfg: Config, out: str | os.PathLike, seed: int = 0, resume: bool = Fal
                 on_episode(row)
             if keep:
                 _keep(out, cfg, trainer, state, best, done, seed)
+            if spent:
+                say(f"train.time_budget_s={budget:g} spent after episode {done}")
+                break
     if bar is not None:
         bar.close()
     return RunResult(trainer, cfg, state, rows, time.perf_counter() - t_start, compile_s, best)
@@ -727,6 +732,8 @@ def finish(run: RunResult, out: str | os.PathLike, seed: int, figure: bool = Tru
         **runs.region_summary(regions, grid, grid.walks(env)),
         "params": str(out / runs.PARAMS),
     }
+    if cfg.train.time_budget_s is not None:
+        summary["time_budget_s"] = cfg.train.time_budget_s
     if run.best is not None:
         summary["validation"] = validation_summary(run)
     if cfg.train.mujoco_dt_s is not None:
