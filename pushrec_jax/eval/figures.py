@@ -1,5 +1,5 @@
 """Figures people look at: the walk (ZMP, CoM, footsteps), one push (θ_IMU, θ_gyro, R and
-the strategies over time), training curves, and a rendered filmstrip of the robot.
+the strategies over time), training curves, region against wall seconds, and a rendered filmstrip of the robot.
 
 Stability regions are drawn by `evaluate.plot_regions`. Every function takes NumPy arrays
 (or JAX arrays, converted here) and either draws into the axes it is given or makes its own
@@ -160,6 +160,33 @@ def plot_training(runs: dict, path: str | os.PathLike | None = None, axes=None,
         ax.legend(fontsize=8)
     if fig is not None:
         _save(fig, plt, path)
+    return axes
+
+
+def plot_region_against_time(runs: dict, path: str | os.PathLike | None = None,
+                             targets: dict | None = None, title: str = ""):
+    """Time to quality: the validated region (N² s²) of each named run against its wall
+    seconds, standing and walking side by side. `runs` maps a name to metric rows (dicts
+    with wall_s, validation_stand_ns2, validation_walk_ns2, as a `train.validation=region`
+    run writes to metrics.jsonl; rows without a validation are skipped). `targets` maps
+    "stop" / "forward" to a region drawn as a dashed line (the table to beat)."""
+    plt = _pyplot(path)
+    fig, axes = plt.subplots(1, 2, figsize=(11, 3.8), sharex=True)
+    for ax, key, walk_name in ((axes[0], "validation_stand_ns2", "stop"),
+                               (axes[1], "validation_walk_ns2", "forward")):
+        for name, rows in runs.items():
+            pts = [(r["wall_s"], r[key]) for r in rows if r.get(key) is not None]
+            if pts:
+                ax.plot(*zip(*pts), marker="o", ms=3, label=name)
+        if targets and walk_name in targets:
+            ax.axhline(targets[walk_name], ls="--", color="k", lw=1,
+                       label=f"target {targets[walk_name]:g}")
+        ax.set(xlabel="wall seconds (compile included)", ylabel="region (N² s²)",
+               title=f"{'standing' if walk_name == 'stop' else 'walking'}"
+                     + (f": {title}" if title else ""))
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    _save(fig, plt, path)
     return axes
 
 
