@@ -409,6 +409,10 @@ class TrainConfig:
     # finished as after `episodes`. Time to quality: a table for a wall-clock budget. None:
     # the episodes alone.
     time_budget_s: float | None = None
+    # XLA's deterministic GPU ops (`jaxsetup.deterministic_gpu_ops`, set by train_es.py
+    # before JAX starts): the same seed trains the same table on the same card, at about
+    # half an H100's trials/s on this model (docs/PERFORMANCE.md). CPUs: no change.
+    deterministic_gpu: bool = False
     shards: int = 0                    # chunks each episode's trials are cut into, a
                                        # multiple of the devices (0: one per device, the
                                        # fastest); the trials on 1 and D devices match bit
@@ -442,6 +446,9 @@ class TrainConfig:
                                   and math.isfinite(v) and v > 0):
             raise ConfigError(f"train.time_budget_s must be a positive number of seconds "
                               f"or null, got {v!r}")
+        if not isinstance(self.deterministic_gpu, bool):
+            raise ConfigError(f"train.deterministic_gpu must be true or false, got "
+                              f"{self.deterministic_gpu!r}")
         if not isinstance(self.select_best, bool):
             raise ConfigError(f"train.select_best must be true or false, got "
                               f"{self.select_best!r}")

@@ -48,7 +48,8 @@ def deterministic_gpu_ops() -> None:
     """Add `GPU_DETERMINISM_FLAG` to $XLA_FLAGS unless the flag is already there (either
     value): on a GPU, XLA's reductions and scatters then add in a fixed order, so the same
     seed trains the same table on the same card (docs/PERFORMANCE.md: what it costs). CPUs
-    are deterministic anyway; the flag changes nothing there. Before JAX's backend starts."""
+    are deterministic anyway; the flag changes nothing there. Before JAX's backend starts
+    (`train_es.py` with `train.deterministic_gpu`)."""
     flags = os.environ.get("XLA_FLAGS", "")
     if "xla_gpu_deterministic_ops" not in flags:
         os.environ["XLA_FLAGS"] = f"{flags} {GPU_DETERMINISM_FLAG}".strip()

@@ -154,6 +154,7 @@ UNIT_SECONDS = {
     "test_visited": 55,
     "test_robots_train": 60,
     "test_train_robot": 370,
+    "test_distributed": 240,
 }
 
 

@@ -1,6 +1,7 @@
 """The compile log ($PUSHREC_COMPILE_LOG): one line per compile step, summed up per test by
 experiments/perf/compile_report.py. No MJX."""
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -62,3 +63,15 @@ def test_compile_log_threshold_from_the_environment(monkeypatch):
         monkeypatch.setenv(jaxsetup.COMPILE_LOG_MIN_ENV, bad)
         with pytest.raises(ValueError, match=rf"\$PUSHREC_COMPILE_LOG_MIN_S .* got '{bad}'"):
             jaxsetup._compile_log_min_s()
+
+
+@pytest.mark.parametrize("before, after", [
+    ("", jaxsetup.GPU_DETERMINISM_FLAG),
+    ("--xla_cpu_multi_thread_eigen=false",
+     f"--xla_cpu_multi_thread_eigen=false {jaxsetup.GPU_DETERMINISM_FLAG}"),
+    ("--xla_gpu_deterministic_ops=false", "--xla_gpu_deterministic_ops=false"),  # the user's
+])
+def test_deterministic_gpu_ops_adds_the_flag_unless_given(monkeypatch, before, after):
+    monkeypatch.setenv("XLA_FLAGS", before)
+    jaxsetup.deterministic_gpu_ops()
+    assert os.environ["XLA_FLAGS"] == after

@@ -36,6 +36,9 @@ def _cfg(walk: str, **env) -> Config:
     (["train.validation=region", "train.validation_dt_s=-1"], "positive time step"),
     (["train.mujoco_dt_s=0"], "train.mujoco_dt_s must be a positive time step"),
     (["train.mujoco_dt_s=0.0003"], "train.mujoco_dt_s: control period"),
+    (["train.time_budget_s=0"], "train.time_budget_s must be a positive number"),
+    (["train.time_budget_s=nan"], "train.time_budget_s must be a positive number"),
+    (['train.deterministic_gpu="on"'], "train.deterministic_gpu: expected true or false"),
 ])
 def test_bad_settings_are_one_line(sets, what):
     with pytest.raises(ConfigError, match=None) as err:
@@ -49,7 +52,9 @@ def test_robot_preset_is_the_gpu_table_standing_and_walking():
     assert cfg.table == gpu.table and cfg.sim.dt_s == 0.004
     assert cfg.env.walk == "mixed" and cfg.train.validation == "region"
     assert cfg.train.validation_dt_s == 0.002 and cfg.train.init == "default"
-    assert cfg.train.mujoco_dt_s == 0.0005
+    assert cfg.train.mujoco_dt_s == 0.0005 and cfg.train.deterministic_gpu
+    assert cfg.train.time_budget_s == 450 and cfg.es.trials == 16384
+    assert not presets.preset_config("gpu").train.deterministic_gpu
     presets.preset_config("robot", SMALL)       # the documented CPU size validates
 
 

@@ -57,7 +57,8 @@ PRESETS: dict[str, list[str]] = {
     # 450 s of wall time (compile included) and handed over by its region at the scoring
     # dt 0.002 (standing + walking, the 16 x 15 grid), validated every 10 episodes; the
     # handed-over table is then scored in MuJoCo C at dt 0.0005, the reference engine (one
-    # process per walk phase, on the host's cores). docs/RESULTS.md: its runs. On the CPU,
+    # process per walk phase, on the host's cores), with XLA's deterministic GPU ops (the
+    # same seed, the same table). docs/RESULTS.md: its runs. On the CPU,
     # shrink it: --preset robot --set es.candidates=8 --set es.trials=32 --set
     # train.episodes=2 --set train.checkpoint_every=1 --set train.region_magnitudes=4
     # --set train.region_phases=1 (tests/test_train_robot.py).
@@ -68,7 +69,8 @@ PRESETS: dict[str, list[str]] = {
               "env.walk=mixed", "env.stand_share=0.4", "train.episodes=1000",
               "train.time_budget_s=450", "train.checkpoint_every=10",
               "train.validation=region", "train.validation_dt_s=0.002",
-              "train.region_magnitudes=15", "train.mujoco_dt_s=0.0005"],
+              "train.region_magnitudes=15", "train.mujoco_dt_s=0.0005",
+              "train.deterministic_gpu=true"],
 }
 
 def preset_config(name: str, overrides: list[str] = (), base: Config | None = None) -> Config:

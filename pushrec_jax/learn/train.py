@@ -20,6 +20,7 @@ summary.json last.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import json
@@ -39,7 +40,7 @@ from pushrec_jax.config import Config, ConfigError, Scale
 from pushrec_jax.control import policy
 from pushrec_jax.deploy import export
 from pushrec_jax.eval import evaluate
-from pushrec_jax.learn import checkpoint, es, folder, presets, runs
+from pushrec_jax.learn import checkpoint, distributed, es, folder, presets, runs
 from pushrec_jax.sim import robot as robot_lib
 from pushrec_jax.task import trial
 from pushrec_jax.task.env import PushRecoveryEnv
@@ -135,14 +136,23 @@ class Trainer:
         # maths (ask, tell) run on one device in programs that do not depend on the mesh,
         # so they compile to the same code, and round alike, on any device count (inside
         # one SPMD program XLA fused them differently on 1 and 4 devices: 4.5e-8 apart).
-        one = jax.sharding.SingleDeviceSharding(self.mesh.devices.flat[0])
+        # Several processes (the mesh spans devices of others): each computes the same
+        # ask and tell on its own first device, and the arrays cross between that device
+        # and the mesh through `_to_mesh` / `_to_one` (no transfer between hosts).
+        self.multiprocess = not rep.is_fully_addressable
+        mine = [d for d in self.mesh.devices.flat if d.process_index == jax.process_index()]
+        one = jax.sharding.SingleDeviceSharding(mine[0])
         self.one = one
         self._ask = jax.jit(self._ask_fn, in_shardings=one, out_shardings=one)
-        self._draw = jax.jit(self._draw_fn, static_argnums=1, out_shardings=rep)
+        self._draw = jax.jit(self._draw_fn, static_argnums=1, in_shardings=rep,
+                             out_shardings=rep)
         self._trials = jax.jit(self._trials_fn, in_shardings=rep, out_shardings=rep)
         # An episode's (table, push) pairs never change: placed once, not every episode.
-        self._pairs = jax.device_put(self._episode_pairs(), rep)
+        self._pairs = self._to_mesh(self._episode_pairs())
         self._tell = jax.jit(self._tell_fn, in_shardings=one, out_shardings=one)
+        if self.multiprocess:      # the mesh's programs entered together (distributed.py)
+            self._draw = distributed.Lockstep(self._draw, "draw", static_argnums=(1,))
+            self._trials = distributed.Lockstep(self._trials, "trials")
         # train.validation=region: the region grid at the validation dt, in its own env and
         # program (one table against the grid's pushes).
         self.val_env = self.val_grid = None
@@ -157,10 +167,31 @@ class Trainer:
             self.val_grid = runs.region_grid(cfg, self.val_env)
             self._val_trials = jax.jit(self._val_trials_fn, in_shardings=rep,
                                        out_shardings=rep)
+            if self.multiprocess:
+                self._val_trials = distributed.Lockstep(self._val_trials, "validation")
         # K settings of (σ, learning rate) in lockstep: one program, the same pushes and
         # perturbation draws for every setting (common random numbers across the sweep).
         self.sweep_step = jax.jit(jax.vmap(self._train_step_fn, in_axes=(0, 0, None)),
                                   in_shardings=rep, out_shardings=rep)
+
+    def _to_mesh(self, tree):
+        """`tree` replicated on the mesh. Across processes each one places its own copy
+        on its own devices (every process holds the same numbers)."""
+        if not self.multiprocess:
+            return jax.device_put(tree, self.replicated)
+        rep = self.replicated
+
+        def put(x):
+            x = np.asarray(x) if not isinstance(x, jax.Array) else x
+            return jax.make_array_from_single_device_arrays(
+                np.shape(x), rep, [jax.device_put(x, d) for d in rep.addressable_devices])
+        return jax.tree.map(put, tree)
+
+    def _to_one(self, tree):
+        """`tree` (replicated on the mesh) on this process's optimiser device."""
+        if self.multiprocess:
+            tree = jax.tree.map(lambda x: x.addressable_data(0), tree)
+        return jax.device_put(tree, self.one)
 
     @property
     def trials_per_episode(self) -> int:
@@ -209,15 +240,14 @@ class Trainer:
         distribution, drawn once from the seed with a key no episode uses; or with
         train.validation=region the region grid's pushes (at the validation dt)."""
         if self.val_grid is not None:
-            return jax.device_put(trial.region_pushes(self.val_env, self.val_grid),
-                                  self.replicated)
+            return self._to_mesh(trial.region_pushes(self.val_env, self.val_grid))
         key = jax.random.fold_in(jax.random.PRNGKey(seed), VALIDATION_STREAM)
-        return self._draw(key, self.validation_size)
+        return self._draw(self._to_mesh(key), self.validation_size)
 
     def validation_areas(self, state: es.ESState, pushes: trial.Pushes) -> dict:
         """train.validation=region: {walk: area, N^2 s^2} of the current table's region on
         the validation grid (`Grid.walks`: standing and walking when mixed)."""
-        res = self._val_trials(state.mean, pushes)
+        res = self._val_trials(self._to_mesh(state.mean), pushes)
         g = self.val_grid
         shape = (len(g.phases), len(g.directions_deg), len(g.magnitudes_ns))
         region = trial.region_of(g, ~np.asarray(res.fell).reshape(shape))
@@ -233,8 +263,10 @@ class Trainer:
         c, v = self.cfg.es.candidates, self.validation_size
         cand = jnp.broadcast_to(state.mean, (c,) + state.mean.shape)
         pairs = (jnp.full((v,), c, jnp.int32), jnp.arange(v, dtype=jnp.int32))
-        res = self._trials(jax.device_put((cand, state.mean), self.replicated), pushes,
-                           *jax.device_put(pairs, self.replicated))
+        res = self._trials(self._to_mesh((cand, state.mean)), pushes,
+                           *self._to_mesh(pairs))
+        if self.multiprocess:       # on the host: an eager op on the mesh is a collective
+            return float(np.mean(np.asarray(res.fitness), dtype=np.float32))
         return float(jnp.mean(res.fitness))
 
     def evaluate(self, tables: policy.TableParams, pushes: trial.Pushes,
@@ -272,11 +304,9 @@ class Trainer:
             idx = np.resize(slot, v)
             idx[e - b:] = slot[-1]
             block = jax.tree.map(lambda x: jnp.asarray(x)[pi[k]], pushes)
-            res = self._trials(jax.device_put((rows[:-1], rows[-1]), self.replicated),
-                               jax.device_put(block, self.replicated),
-                               *jax.device_put((jnp.asarray(idx, jnp.int32),
-                                                jnp.arange(v, dtype=jnp.int32)),
-                                               self.replicated))
+            res = self._trials(self._to_mesh((rows[:-1], rows[-1])), self._to_mesh(block),
+                               *self._to_mesh((np.asarray(idx, np.int32),
+                                               np.arange(v, dtype=np.int32))))
             parts.append(jax.tree.map(lambda x, c=e - b: np.asarray(x)[:c], res))
             b = e
             if on_block is not None:
@@ -290,7 +320,7 @@ class Trainer:
         grid's `pushes` (M), one table at a time through the validation program: (N, M)."""
         flat = np.asarray(jax.vmap(lambda t: ravel_pytree(t)[0])(tables))
         parts = [jax.tree.map(np.asarray, self._val_trials(
-            jax.device_put(jnp.asarray(row), self.replicated), pushes)) for row in flat]
+            self._to_mesh(np.asarray(row)), pushes)) for row in flat]
         return jax.tree.map(lambda *x: np.stack(x), *parts)
 
     def table(self, state: es.ESState) -> policy.TableParams:
@@ -301,9 +331,10 @@ class Trainer:
         once: ask (one device), the trials (the mesh), tell (one device)."""
         k_ask, k_push = jax.random.split(key)
         cand = self._ask(state, hyper, k_ask)
-        trials = self._trials(jax.device_put((cand, state.mean), self.replicated),
-                              self._draw(k_push, self.cfg.es.pushes), *self._pairs)
-        return self._tell(state, cand, jax.device_put(trials, self.one), hyper)
+        trials = self._trials(self._to_mesh((cand, state.mean)),
+                              self._draw(self._to_mesh(k_push), self.cfg.es.pushes),
+                              *self._pairs)
+        return self._tell(state, cand, self._to_one(trials), hyper)
 
     # The three stages as pure functions; `_train_step_fn` chains them in one program
     # (sweep_step vmaps it over settings).
@@ -411,7 +442,8 @@ def train(cfg: Config, out: str | os.PathLike, seed: int = 0, resume: bool = Fal
           stop_after: int | None = None, progress: bool = True, robot=None,
           on_episode: Callable[[dict], None] | None = None,
           trainer: Trainer | None = None, overwrite: bool = False,
-          stages: folder.Stages | None = None) -> RunResult:
+          stages: folder.Stages | None = None,
+          group: distributed.Group = distributed.SINGLE) -> RunResult:
     """Run (or resume) the episode loop, writing metrics and checkpoints under `out`.
 
     A folder that holds a run is refused (ConfigError) unless `resume` (go on from its
@@ -423,15 +455,24 @@ def train(cfg: Config, out: str | os.PathLike, seed: int = 0, resume: bool = Fal
     `checkpoint.same_run`) to go on past a finished run; the rows' wall clock counts on
     from the earlier calls. Pass a `trainer` built for the same `cfg` to reuse its compiled
     `train_step`; `stages` prints a line as each stage starts.
+
+    With several processes (`group`, `distributed.initialize`), every process calls this
+    with the same arguments: process 0 alone checks, reads and writes `out` (a resume's
+    state is sent from it to the others), every process runs its share of each episode's
+    trials, and a check that fails on process 0 stops all of them (DistributedError).
     """
     t_start = time.perf_counter()
     say = stages or folder.Stages("train", enabled=False)
-    folder.check_mode(out, resume, overwrite)
-    out = runs.check_out_dir(out)
+    out = Path(out)
     cfg_json = config_lib.to_json(cfg)
     ckpt = out / CHECKPOINT
-    _check_resume(cfg, cfg_json, ckpt if resume else None, trainer, seed)  # before a compile
-    folder.clear(out, folder.FINAL if resume else folder.RUN_FILES)
+
+    def check():
+        folder.check_mode(out, resume, overwrite)
+        runs.check_out_dir(out)
+        _check_resume(cfg, cfg_json, ckpt if resume else None, trainer, seed)  # no compile
+        folder.clear(out, folder.FINAL if resume else folder.RUN_FILES)
+    _on_writer(group, "the run folder", check)
     if trainer is None:
         if robot is None:
             say("loading the model")
@@ -439,7 +480,7 @@ def train(cfg: Config, out: str | os.PathLike, seed: int = 0, resume: bool = Fal
         say("building the env and its start states (compiled, or loaded from the cache)")
         trainer = Trainer(cfg, robot)
     val_pushes = trainer.validation_pushes(seed) if cfg.train.select_best else None
-    state, best, start, rows = _starting_point(trainer, out, ckpt, cfg_json, resume)
+    state, best, start, rows = _starting_point(trainer, out, ckpt, cfg_json, resume, group)
     if rows:     # wall clock counts on from the run's earlier calls
         t_start -= rows[-1]["wall_s"]
     t_val0 = time.perf_counter()
@@ -450,7 +491,8 @@ def train(cfg: Config, out: str | os.PathLike, seed: int = 0, resume: bool = Fal
             "loaded from the cache)")
         best = _scored_start(trainer, state, val_pushes)
     t_val0 = time.perf_counter() - t_val0
-    folder.write_text_atomic(out / folder.CONFIG, cfg_json)
+    if group.writer:
+        folder.write_text_atomic(out / folder.CONFIG, cfg_json)
     end = cfg.train.episodes if stop_after is None else min(stop_after, cfg.train.episodes)
     if start < end:
         say(f"episodes {start + 1}-{end} of {cfg.train.episodes} (the first compiles its "
@@ -459,7 +501,9 @@ def train(cfg: Config, out: str | os.PathLike, seed: int = 0, resume: bool = Fal
            if progress else None)
     compile_s = 0.0
     n_trials = trainer.trials_per_episode + cfg.es.pushes
-    with runs.MetricsLog(out, METRIC_FIELDS, rows) as log:
+    log_ctx = (runs.MetricsLog(out, METRIC_FIELDS, rows) if group.writer
+               else contextlib.nullcontext(None))
+    with log_ctx as log:
         for ep in range(start, end):
             t0 = time.perf_counter()
             state, m = trainer.train_step(state, trainer.hyper, episode_key(seed, ep))
@@ -470,6 +514,8 @@ def train(cfg: Config, out: str | os.PathLike, seed: int = 0, resume: bool = Fal
             done = ep + 1
             budget = cfg.train.time_budget_s
             spent = budget is not None and time.perf_counter() - t_start >= budget
+            if budget is not None and group.count > 1:     # process 0's clock decides
+                spent = bool(group.broadcast(np.asarray(spent)))
             keep = done % cfg.train.checkpoint_every == 0 or done == end or spent
             val = {}
             if keep and val_pushes is not None:
@@ -477,12 +523,13 @@ def train(cfg: Config, out: str | os.PathLike, seed: int = 0, resume: bool = Fal
             row = dict(episode=ep, **m._asdict(), trials_per_s=n_trials / dt,
                        wall_s=time.perf_counter() - t_start, **_validation_row(val))
             rows.append(row)
-            log.write(row)
+            if log is not None:
+                log.write(row)
             if bar is not None:
                 _show(bar, m, n_trials / dt)
             if on_episode is not None:
                 on_episode(row)
-            if keep:
+            if keep and group.writer:
                 _keep(out, cfg, trainer, state, best, done, seed)
             if spent:
                 say(f"train.time_budget_s={budget:g} spent after episode {done}")
@@ -537,15 +584,40 @@ def _check_resume(cfg: Config, cfg_json: str, ckpt: Path | None,
         raise ConfigError("train: the trainer passed in was built for another config")
 
 
-def _starting_point(trainer: Trainer, out: Path, ckpt: Path, cfg_json: str, resume: bool):
+def _starting_point(trainer: Trainer, out: Path, ckpt: Path, cfg_json: str, resume: bool,
+                    group: distributed.Group = distributed.SINGLE):
     """(state, best, first episode, metrics rows before it): the fresh start, or with
-    `resume` the checkpoint's state (and best validated table) and the rows it had."""
+    `resume` the checkpoint's state (and best validated table) and the rows it had. With
+    several processes, process 0 reads the checkpoint and sends (state, best, episode) to
+    the others (their rows: none, they write no metrics)."""
     if not resume:
         return trainer.init(), None, 0, []
-    loaded, start = checkpoint.load(ckpt, trainer.checkpoint_template(), cfg_json)
+    if group.writer:
+        loaded, start = checkpoint.load(ckpt, trainer.checkpoint_template(), cfg_json)
+        rows = [r for r in runs.read_metrics(out) if r["episode"] < start]
+    else:
+        loaded, start, rows = trainer.checkpoint_template(), 0, []
+    if group.count > 1:
+        loaded, start = group.broadcast((jax.device_get(loaded), np.asarray(start)))
+        loaded = jax.tree.map(jnp.asarray, loaded)
     state, best = loaded if trainer.cfg.train.select_best else (loaded, None)
-    rows = [r for r in runs.read_metrics(out) if r["episode"] < start]
-    return trainer.place(state), best, start, rows
+    return trainer.place(state), best, int(start), rows
+
+
+def _on_writer(group: distributed.Group, stage: str, fn: Callable[[], None]) -> None:
+    """`fn()` (checks of the run folder) on process 0 only; with several processes every
+    process then learns whether it failed (DistributedError with its line), before anything
+    compiles. One process: `fn()`, its errors as they are."""
+    if group.count == 1:
+        fn()
+        return
+    error = None
+    if group.writer:
+        try:
+            fn()
+        except (ConfigError, checkpoint.CheckpointError, OSError) as err:
+            error = str(err)
+    group.agree(stage, error)
 
 
 def _scored_start(trainer: Trainer, state: es.ESState, pushes: trial.Pushes) -> Best:
@@ -673,16 +745,19 @@ def held_entries(cfg: Config, start: policy.TableParams) -> np.ndarray:
 
 
 def finish(run: RunResult, out: str | os.PathLike, seed: int, figure: bool = True,
-           stages: folder.Stages | None = None) -> dict:
+           stages: folder.Stages | None = None,
+           group: distributed.Group = distributed.SINGLE) -> dict:
     """Export the table, compare regions (none / default / learned), write summary.json
     (last: `folder.FINAL`). With `stages`, a line per stage and a bar over the region's
-    blocks of trials."""
+    blocks of trials. With several processes every process runs the region's trials and
+    returns the summary; process 0 alone writes (and scores MuJoCo C)."""
     out = Path(out)
     say = stages or folder.Stages("train", enabled=False)
     trainer, cfg, rows = run.trainer, run.cfg, run.rows
     learned = run.learned
-    say(f"writing the export ({runs.PARAMS})")
-    export.save(out / runs.PARAMS, cfg, trainer.env.robot, learned)
+    if group.writer:
+        say(f"writing the export ({runs.PARAMS})")
+        export.save(out / runs.PARAMS, cfg, trainer.env.robot, learned)
     tables = runs.reference_tables(cfg, trainer.env.spec.scale)
     start = {"default": "default", "zeros": "none"}.get(cfg.train.init, "start")
     if start == "start":                       # an export's table: scored as well
@@ -715,6 +790,8 @@ def finish(run: RunResult, out: str | os.PathLike, seed: int, figure: bool = Tru
     finally:
         if bar is not None:
             bar.close()
+    if not group.writer:         # its share of the region's trials is done; no file
+        return {"process": group.index, "processes": group.count}
     summary = {
         "episodes": len(rows),
         "trials_per_episode": trainer.trials_per_episode,
@@ -725,6 +802,7 @@ def finish(run: RunResult, out: str | os.PathLike, seed: int, figure: bool = Tru
         "first_episode_s": round(run.compile_s, 2),
         "region_s": round(region_s, 2),
         **runs.machine(trainer.mesh.devices.size),
+        "processes": group.count,
         "seed": seed,
         "robot": trainer.env.spec.description.name,
         "walk": cfg.env.walk,

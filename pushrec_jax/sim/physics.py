@@ -134,7 +134,7 @@ def mjx_stand_data(robot, qpos=None):
     data = mujoco.MjData(robot.model)
     data.qpos[:] = robot.spec.qpos_stand if qpos is None else qpos
     mujoco.mj_forward(robot.model, data)
-    return robot_lib.mjx().put_data(robot.model, data)
+    return robot_lib.mjx().put_data(robot.model, data, device=jax.local_devices()[0])
 
 
 def torso_tilt_rad(xmat):

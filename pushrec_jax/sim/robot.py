@@ -577,8 +577,10 @@ class Robot:
         import jax  # boundary: MuJoCo C users of the robot load no JAX
 
         # Concrete arrays even when first asked for inside a trace: the cache outlives it.
+        # On this process's first device: MJX's default, jax.devices()[0], is process 0's
+        # in a distributed run (learn/distributed.py).
         with jax.ensure_compile_time_eval():
-            return mjx().put_model(self.model)
+            return mjx().put_model(self.model, device=jax.local_devices()[0])
 
 
 def load(robot: "str | Path | RobotDescription" = DEFAULT_ROBOT,
