@@ -164,7 +164,8 @@ def _join(args):
         theirs = str(group.broadcast_text(mine))
         group.agree("config", None if theirs == mine else
                     "its config or seed differs from process 0's (give every process the "
-                    "same arguments)")
+                    "same arguments; a --resume reads the run's robot from --out: name it "
+                    "with --robot where --out is not on a shared filesystem)")
     except distributed.DistributedError as err:
         return None, str(err), None
     return group, cfg, out
@@ -206,11 +207,19 @@ def main(argv=None) -> int:
     try:
         summary = None
         if args.resume:
+            error = None
             if group.writer:
-                summary = train.finished_summary(cfg, out, args.seed)
-            if group.count > 1 and group.broadcast_text(
-                    "finished" if summary is not None else "") == "finished":
-                summary = summary or {}
+                try:
+                    summary = train.finished_summary(cfg, out, args.seed)
+                except (checkpoint.CheckpointError, ConfigError) as err:
+                    if group.count == 1:
+                        raise
+                    error = str(err)
+            if group.count > 1:
+                group.agree("the finished run", error)
+                if group.broadcast_text("finished" if summary is not None else "") == (
+                        "finished"):
+                    summary = summary or {}
         if summary is not None:
             say(f"{out}: this run is finished, its summary.json follows (--overwrite "
                 f"starts afresh)")
@@ -226,6 +235,7 @@ def main(argv=None) -> int:
                                group=group)
         say("done")
     if not group.writer:
+        group.done_together()       # process 0 is still writing: leave after it
         return 0
     if args.json:
         print(jsonout.dumps(summary), file=out_json, flush=True)
@@ -241,6 +251,7 @@ def main(argv=None) -> int:
               f"{summary['fitness_first']:.3f} -> {summary['fitness_last']:.3f}; region area "
               f"(N^2 s^2): none {area('none')}, default {area('default')}, "
               f"learned {area('learned')}; wrote {out}/params.npz", file=sys.stderr)
+    group.done_together()
     return 0
 
 

@@ -113,6 +113,12 @@ def test_a_time_budget_ends_the_run_and_a_resume_goes_on(full_run, trainer, tmp_
     assert part.rows[0]["validation_fitness"] is not None
     assert (tmp_path / "snapshots").is_dir() and checkpoint.check_config(
         tmp_path / "checkpoint.npz", config_lib.to_json(spent), 3) == 1
+    # Resumed under the same, spent budget: no episode more; once finished, it is finished.
+    again = train.train(spent, tmp_path, seed=3, resume=True, progress=False, trainer=trainer)
+    assert [r["episode"] for r in again.rows] == [0]
+    assert train.finished_summary(spent, tmp_path, 3) is None
+    train.finish(again, tmp_path, seed=3, figure=False)
+    assert train.finished_summary(spent, tmp_path, 3)["episodes"] == 1
     more = train.preset_config("quick", TINY + ["train.time_budget_s=1e6"])
     rest = train.train(more, tmp_path, seed=3, resume=True, progress=False, trainer=trainer)
     np.testing.assert_array_equal(np.asarray(rest.state.mean), np.asarray(run.state.mean))

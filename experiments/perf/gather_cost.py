@@ -92,7 +92,8 @@ def main(argv=None) -> int:
         if any(q.returncode for q in procs):
             print(f"gather_cost: {n} processes failed", file=sys.stderr)
             return 1
-        results.append(json.loads(outs[0].strip().splitlines()[-1]))
+        # gloo prints to stdout too: the result is process 0's last JSON line.
+        results.append(json.loads([x for x in outs[0].splitlines() if x.startswith("{")][-1]))
     if args.json:
         print(json.dumps({"trials": args.trials, "cells": args.cells, "gathers": results}))
     else:

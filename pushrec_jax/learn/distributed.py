@@ -5,8 +5,9 @@ global devices, and the trainer's mesh spans them all (`trial.trial_mesh`). An e
 trials are split over every device of every process in one SPMD program; the fitness comes
 back replicated to every device; each process then computes the same ES update on its own
 first device (the same program on the same numbers: the same table everywhere). Only
-process 0 touches the run folder: it reads the checkpoint of a resume and sends the state
-to the others (`Group.broadcast`), and writes metrics, checkpoints, export and figures.
+process 0 writes the run folder (metrics, checkpoints, export, figures) and reads its
+checkpoint on a resume, sending the state to the others (`Group.broadcast`); the others
+read at most the run's robot name (`train_es.py --resume` without `--robot`).
 
 Errors are agreed on, not left to hang: a process that fails a check before the episodes
 (a bad config, a missing file, a run folder that refuses) posts its one line to the
@@ -57,11 +58,11 @@ class Group:
                 raise DistributedError(error)
             return
         client = _client()
-        client.key_value_set(f"pushrec/{stage}/{self.index}", error or "")
+        key = f"pushrec/agree/{_next()}/{stage}"    # every process calls in the same order
+        client.key_value_set(f"{key}/{self.index}", error or "")
         for i in range(self.count):
             try:
-                got = client.blocking_key_value_get(f"pushrec/{stage}/{i}",
-                                                    self.timeout_s * 1000)
+                got = client.blocking_key_value_get(f"{key}/{i}", self.timeout_s * 1000)
             except Exception as err:   # the runtime's deadline error: no answer from i
                 raise DistributedError(f"process {i} did not reach '{stage}' within "
                                        f"{self.timeout_s} s ({type(err).__name__})") from None
@@ -73,9 +74,7 @@ class Group:
         store; no device computation)."""
         if self.count == 1:
             return text
-        global _TEXTS
-        _TEXTS += 1
-        key = f"pushrec/text/{_TEXTS}"
+        key = f"pushrec/text/{_next()}"
         client = _client()
         if self.writer:
             client.key_value_set(key, text)
@@ -84,6 +83,19 @@ class Group:
         except Exception as err:
             raise DistributedError(f"process 0 did not answer within {self.timeout_s} s "
                                    f"({type(err).__name__})") from None
+
+    def done_together(self) -> None:
+        """The end of the run: process 0 says it has written everything; the others wait
+        for that before they exit (a process that leaves JAX's runtime early makes the
+        runtime end the others after the shutdown timeout, process 0 mid-write included).
+        Process 0 dying instead ends them through the runtime's heartbeat."""
+        if self.count == 1:
+            return
+        client = _client()
+        if self.writer:
+            client.key_value_set("pushrec/done", "1")
+        else:
+            client.blocking_key_value_get("pushrec/done", _DONE_WAIT_MS)
 
     def broadcast(self, tree):
         """Process 0's `tree` (arrays or numbers) on every process, as NumPy arrays."""
@@ -96,7 +108,13 @@ class Group:
 
 SINGLE = Group(0, 1)
 _TIMEOUT_S = [DEFAULT_TIMEOUT_S]    # the run's, set by `initialize`
-_TEXTS = 0          # broadcast_text calls so far: each its own key, alike on every process
+_CALLS = [0]        # agree / broadcast_text calls so far: each its own key, in step
+_DONE_WAIT_MS = 7 * 24 * 3600 * 1000   # process 0's finish (MuJoCo C included): no limit
+
+
+def _next() -> int:
+    _CALLS[0] += 1
+    return _CALLS[0]
 
 
 def initialize(coordinator: str | None = None, num_processes: int | None = None,
@@ -128,7 +146,11 @@ def initialize(coordinator: str | None = None, num_processes: int | None = None,
     finally:
         joined.set()
     _TIMEOUT_S[0] = int(timeout_s)
-    return Group(jax.process_index(), jax.process_count(), int(timeout_s))
+    # The runtime's own numbers: jax.process_index() would start the backend, before the
+    # caller's $XLA_FLAGS (train.deterministic_gpu) are final.
+    from jax._src import distributed  # boundary: the runtime's state, no backend
+    state = distributed.global_state
+    return Group(int(state.process_id), int(state.num_processes), int(timeout_s))
 
 
 def barrier(name: str) -> None:

@@ -494,6 +494,11 @@ def train(cfg: Config, out: str | os.PathLike, seed: int = 0, resume: bool = Fal
     if group.writer:
         folder.write_text_atomic(out / folder.CONFIG, cfg_json)
     end = cfg.train.episodes if stop_after is None else min(stop_after, cfg.train.episodes)
+    spent = budget_spent(cfg, rows)    # a resume of a run its budget ended: no episode
+    if group.count > 1:                 # process 0's rows decide
+        spent = group.broadcast_text("spent" if spent else "") == "spent"
+    if spent:
+        end = start
     if start < end:
         say(f"episodes {start + 1}-{end} of {cfg.train.episodes} (the first compiles its "
             f"programs, or loads them from the cache)")
@@ -592,11 +597,13 @@ def _starting_point(trainer: Trainer, out: Path, ckpt: Path, cfg_json: str, resu
     the others (their rows: none, they write no metrics)."""
     if not resume:
         return trainer.init(), None, 0, []
-    if group.writer:
+    loaded, start, rows = trainer.checkpoint_template(), 0, []
+
+    def read():
+        nonlocal loaded, start, rows
         loaded, start = checkpoint.load(ckpt, trainer.checkpoint_template(), cfg_json)
         rows = [r for r in runs.read_metrics(out) if r["episode"] < start]
-    else:
-        loaded, start, rows = trainer.checkpoint_template(), 0, []
+    _on_writer(group, "the checkpoint", read)
     if group.count > 1:
         loaded, start = group.broadcast((jax.device_get(loaded), np.asarray(start)))
         loaded = jax.tree.map(jnp.asarray, loaded)
@@ -844,9 +851,19 @@ def mujoco_grids(grid: trial.Grid, env: PushRecoveryEnv) -> dict:
     return out
 
 
+def budget_spent(cfg: Config, rows: list[dict]) -> bool:
+    """Whether `train.time_budget_s` ended the run whose metric rows these are: its last
+    row is past the budget, short of `train.episodes`. (Every process of a run reads process
+    0's answer: the rows are its.)"""
+    b = cfg.train.time_budget_s
+    return (b is not None and bool(rows) and len(rows) < cfg.train.episodes
+            and rows[-1]["wall_s"] >= b)
+
+
 def finished_summary(cfg: Config, out: str | os.PathLike, seed: int) -> dict | None:
     """The summary.json of the finished run in `out` (its checkpoint at `train.episodes`,
-    of this config and seed, and its finish complete), or None: a resume of it has
+    or where `train.time_budget_s` ended it, of this config and seed, and its finish
+    complete), or None: a resume of it has
     nothing to train, and would compute the same. Refuses (CheckpointError) as a resume
     would."""
     out = Path(out)
@@ -855,7 +872,9 @@ def finished_summary(cfg: Config, out: str | os.PathLike, seed: int) -> dict | N
         summary = json.loads((out / runs.SUMMARY).read_text())
     except (OSError, ValueError):
         return None
-    if (reached == cfg.train.episodes and isinstance(summary, dict)
+    ended = reached == cfg.train.episodes or budget_spent(   # its episodes, or its budget
+        cfg, [r for r in runs.read_metrics(out) if r["episode"] < reached])
+    if (ended and isinstance(summary, dict)
             and summary.get("episodes") == reached and summary.get("seed") == seed
             and (out / runs.PARAMS).is_file()):
         return summary
