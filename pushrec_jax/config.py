@@ -406,8 +406,8 @@ class TrainConfig:
     # Stop the episode loop after the first episode that ends this many seconds into the
     # run (compile, start states and validation included; a resumed run's earlier calls
     # count): that episode is validated and checkpointed as the last, and the run is
-    # finished as after `episodes` (a resume under a larger budget goes on). Time to quality: a table for a wall-clock budget. None:
-    # the episodes alone.
+    # finished as after `episodes` (a resume under a larger budget goes on). Time to
+    # quality: a table for a wall-clock budget. None: the episodes alone.
     time_budget_s: float | None = None
     # XLA's deterministic GPU ops (`jaxsetup.deterministic_gpu_ops`, set by train_es.py
     # before JAX starts): the same seed trains the same table on the same card, at about

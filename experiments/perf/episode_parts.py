@@ -1,4 +1,4 @@
-"""One ES episode in parts: ask, trials, gather, tell, checkpoint; seconds each, for the scaling model.
+"""One ES episode in parts (ask, trials, gather, tell, checkpoint): the scaling model's seconds.
 
     python experiments/perf/episode_parts.py --preset gpu --set es.trials=512 --json
     python experiments/perf/episode_parts.py --preset gpu --episodes 5 --json      # on a GPU

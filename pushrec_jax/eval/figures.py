@@ -1,5 +1,6 @@
 """Figures people look at: the walk (ZMP, CoM, footsteps), one push (θ_IMU, θ_gyro, R and
-the strategies over time), training curves, region against wall seconds, and a rendered filmstrip of the robot.
+the strategies over time), training curves, region against wall seconds, and a rendered
+filmstrip of the robot.
 
 Stability regions are drawn by `evaluate.plot_regions`. Every function takes NumPy arrays
 (or JAX arrays, converted here) and either draws into the axes it is given or makes its own
