@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import os
 import sys
 from pathlib import Path
 
@@ -59,13 +58,10 @@ def main(argv=None) -> int:
         p.exit(2, f"region_curve: {out.parent} is not a folder\n")
 
     from pushrec_jax.eval import figures
+    from pushrec_jax.learn import folder
 
-    tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp.png")
-    try:
-        figures.plot_region_against_time(curves, tmp, targets, args.title)
-        os.replace(tmp, out)
-    finally:
-        tmp.unlink(missing_ok=True)
+    folder.replace_atomic(out, lambda tmp: figures.plot_region_against_time(
+        curves, tmp, targets, args.title))
     print(f"wrote {out}", file=sys.stderr)
     return 0
 

@@ -122,15 +122,19 @@ def check(args, writer: bool = True):
 
 def parse(argv):
     """(args, config, out) of a one-process command line; bad input: one line, exit 2."""
+    args = read_args(argv)
+    return (args, *_checked(args))
+
+
+def _checked(args):
+    """`check(args)` for one process; bad input: one line, exit 2."""
     from pushrec_jax.config import ConfigError
     from pushrec_jax.learn import presets
 
-    args = read_args(argv)
     try:
-        cfg, out = check(args)
+        return check(args)
     except (ConfigError, presets.export.ExportError) as err:
         _parser().exit(2, f"train_es: {err}\n")
-    return args, cfg, out
 
 
 def _join(args):
@@ -189,7 +193,7 @@ def main(argv=None) -> int:
         if not group.writer:  # the others compute their share and say nothing
             args.no_progress, args.json = True, False
     else:
-        args, cfg, out = parse(sys.argv[1:] if argv is None else argv)
+        cfg, out = _checked(args)
     from pushrec_jax.learn import distributed, folder
 
     group = group or distributed.SINGLE

@@ -431,21 +431,13 @@ class TrainConfig:
         if self.validation not in ("pushes", "region"):
             raise ConfigError(f"train.validation must be pushes or region, got "
                               f"{self.validation!r}")
-        v = self.validation_dt_s
-        if v is not None and not (isinstance(v, (int, float)) and not isinstance(v, bool)
-                                  and math.isfinite(v) and v > 0):
-            raise ConfigError(f"train.validation_dt_s must be a positive time step in s or "
-                              f"null, got {v!r}")
-        v = self.mujoco_dt_s
-        if v is not None and not (isinstance(v, (int, float)) and not isinstance(v, bool)
-                                  and math.isfinite(v) and v > 0):
-            raise ConfigError(f"train.mujoco_dt_s must be a positive time step in s or "
-                              f"null, got {v!r}")
-        v = self.time_budget_s
-        if v is not None and not (isinstance(v, (int, float)) and not isinstance(v, bool)
-                                  and math.isfinite(v) and v > 0):
-            raise ConfigError(f"train.time_budget_s must be a positive number of seconds "
-                              f"or null, got {v!r}")
+        for n, what in (("validation_dt_s", "a positive time step in s"),
+                        ("mujoco_dt_s", "a positive time step in s"),
+                        ("time_budget_s", "a positive number of seconds")):
+            v = getattr(self, n)
+            if v is not None and not (isinstance(v, (int, float)) and not isinstance(v, bool)
+                                      and math.isfinite(v) and v > 0):
+                raise ConfigError(f"train.{n} must be {what} or null, got {v!r}")
         if not isinstance(self.deterministic_gpu, bool):
             raise ConfigError(f"train.deterministic_gpu must be true or false, got "
                               f"{self.deterministic_gpu!r}")

@@ -597,11 +597,12 @@ def _starting_point(trainer: Trainer, out: Path, ckpt: Path, cfg_json: str, resu
     the others (their rows: none, they write no metrics)."""
     if not resume:
         return trainer.init(), None, 0, []
-    loaded, start, rows = trainer.checkpoint_template(), 0, []
+    template = trainer.checkpoint_template()
+    loaded, start, rows = template, 0, []      # the others': filled by process 0's
 
     def read():
         nonlocal loaded, start, rows
-        loaded, start = checkpoint.load(ckpt, trainer.checkpoint_template(), cfg_json)
+        loaded, start = checkpoint.load(ckpt, template, cfg_json)
         rows = [r for r in runs.read_metrics(out) if r["episode"] < start]
     _on_writer(group, "the checkpoint", read)
     if group.count > 1:
