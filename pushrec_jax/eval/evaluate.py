@@ -291,27 +291,37 @@ def _physics_tick(loop: _NativeLoop, d, out, push=None, step_i: int = 0,
 
 
 def _fallen(loop: _NativeLoop, d) -> bool:
-    """Non-finite state, the torso tilted past `env.fall_tilt_deg` or below
-    `env.fall_height` of its standing height."""
-    rot = d.xmat[loop.spec.torso_body_id].reshape(3, 3)
+    return fallen(loop.spec, d, loop.tilt_max, loop.low)
+
+
+def fallen(spec, d, tilt_max: float, low: float) -> bool:
+    """Non-finite state, the torso tilted past `tilt_max` rad (`env.fall_tilt_deg`) or below
+    `low` m (`env.fall_height` of its standing height): the trials' fall, in MuJoCo C."""
+    rot = d.xmat[spec.torso_body_id].reshape(3, 3)
     return bool(not np.all(np.isfinite(d.qpos))
-                or np.arccos(np.clip(rot[2, 2], -1, 1)) > loop.tilt_max
-                or d.xpos[loop.spec.torso_body_id, 2] < loop.low)
+                or np.arccos(np.clip(rot[2, 2], -1, 1)) > tilt_max
+                or d.xpos[spec.torso_body_id, 2] < low)
 
 
 def _high_level(loop: _NativeLoop, controller, pipe: list, d, out, w) -> walk.WalkInputs:
+    return runtime_inputs(controller, pipe, d, loop.spec, out, w, loop.dt)[0]
+
+
+def runtime_inputs(controller, pipe: list, d, spec, out, w, dt: float
+                   ) -> tuple[walk.WalkInputs, runtime.Output]:
     """The runtime controller's step on the readings `sensors.latency_ticks` ticks old
-    (`pipe`, oldest first, takes this tick's), as the walk's next inputs."""
-    sd, spec = d.sensordata, loop.spec
+    (`pipe`, oldest first, takes this tick's from `d`): (the walk's next inputs, the
+    runtime's output). `out` and `w` are the walk's output and state of this tick."""
+    sd = d.sensordata
     pipe.append((sd[spec.gyro_adr:spec.gyro_adr + 3].copy(),
                  sd[spec.accel_adr:spec.accel_adr + 3].copy(),
                  sd[spec.encoder_adr].copy()))
     gyro, accel, encoders = pipe.pop(0)
     r = controller.step(gyro, accel, encoders,
                         runtime.WalkPhase(int(out.ws), int(w.support),
-                                          bool(w.overridden & w.active)), loop.dt)
+                                          bool(w.overridden & w.active)), dt)
     arms = r.hip_offset * runtime.HIP_SIGN if controller.hip_arms else np.zeros(2)
-    return loop.zero._replace(
+    return walk.WalkInputs.zero()._replace(
         p_aux=jnp.asarray(r.p_aux, jnp.float32),
         step_override=jnp.asarray(r.step_override),
         step_target=jnp.asarray(r.step_target, jnp.float32),
@@ -320,7 +330,7 @@ def _high_level(loop: _NativeLoop, controller, pipe: list, d, out, w) -> walk.Wa
         swing_kp_scale=jnp.asarray(r.swing_kp_scale, jnp.float32),
         hip_offset=jnp.asarray(r.hip_offset, jnp.float32),
         swing_level=jnp.asarray(r.swing_level, jnp.float32),
-        arm_offset=jnp.asarray(arms, jnp.float32))
+        arm_offset=jnp.asarray(arms, jnp.float32)), r
 
 
 class MujocoRegion(NamedTuple):
