@@ -45,6 +45,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 ROBOT_TABLE = ROOT / "assets" / "tables" / "robot.npz"   # DARwIn-HP's table
+MAX_LAG_TICKS = 25   # control ticks the viewer runs between two frames at most (0.5 s)
 
 
 def parse(argv):
@@ -82,6 +83,8 @@ def parse(argv):
     p.add_argument("--fps", type=float, default=25.0)
     p.add_argument("--text", choices=("full", "short"), default="full",
                    help="record: the whole overlay or WS, PS_step and falls only")
+    p.add_argument("--follow", action="store_true",
+                   help="record: the camera follows the torso (default: still, on the start)")
     p.add_argument("--keys", action="store_true", help="list the viewer's keys and exit")
     p.add_argument("--json", action="store_true")
     args = p.parse_args(argv)
@@ -174,7 +177,7 @@ def record(args, cfg) -> dict:
         robots.insert(0, build(args, cfg, args.compare))
     titles = [r.table for r in robots]
     return video.record(robots, args.script_entries, args.seconds, args.record, args.width,
-                        args.height, args.fps, titles, args.text)
+                        args.height, args.fps, titles, args.text, args.follow)
 
 
 def interactive(args, cfg, t_start: float) -> dict:
@@ -188,8 +191,8 @@ def interactive(args, cfg, t_start: float) -> dict:
 
     robot = build(args, cfg)
     keys: queue.Queue = queue.Queue()
-    handle = mujoco.viewer.launch_passive(robot.model, robot.data,
-                                          key_callback=keys.put)
+    handle = mujoco.viewer.launch_passive(robot.model, robot.data, key_callback=keys.put,
+                                          show_left_ui=False, show_right_ui=False)
     startup_s = time.perf_counter() - t_start
     cam = handle.cam
     cam.type = mujoco.mjtCamera.mjCAMERA_TRACKING
@@ -204,36 +207,43 @@ def interactive(args, cfg, t_start: float) -> dict:
     last_time = robot.data.time
     try:
         while handle.is_running():
-            if args.seconds is not None and time.perf_counter() - wall0 >= args.seconds:
+            wall = time.perf_counter() - wall0
+            if args.seconds is not None and wall >= args.seconds:
                 break
             while not keys.empty():
                 act = live.key_action(keys.get(), robot.impulse_ns)
                 if act is not None:
                     robot.apply(act)
-            while pending and pending[0][0] <= robot.time_s + 1e-9:
-                robot.apply(pending.pop(0)[1])
+            # The physics keeps to the wall clock; the picture is drawn as often as the
+            # screen allows (at most MAX_LAG_TICKS ticks between two frames: past that the
+            # robot runs slower than real time, and the rates say so).
             with handle.lock():
                 if robot.data.time < last_time:   # the viewer's own reset (Backspace)
                     robot.reset()
-                robot.tick()
+                for _ in range(MAX_LAG_TICKS):
+                    if robot.time_s - sim0 > wall:
+                        break
+                    while pending and pending[0][0] <= robot.time_s + 1e-9:
+                        robot.apply(pending.pop(0)[1])
+                    robot.tick()
                 last_time = robot.data.time
                 ov = robot.overlay()
                 handle.user_scn.ngeom = 0
                 video.decorate(handle.user_scn, ov, foot)
-                lines = live.overlay_lines(ov) + [("rates", rates)]
-                handle.set_texts((None, mujoco.mjtGridPos.mjGRID_TOPLEFT,
-                                  "\n".join(a for a, _ in lines),
-                                  "\n".join(b for _, b in lines)))
+            lines = live.overlay_lines(ov) + [("rates", rates)]
+            handle.set_texts((None, mujoco.mjtGridPos.mjGRID_TOPLEFT,   # takes the lock
+                              "\n".join(a for a, _ in lines),
+                              "\n".join(b for _, b in lines)))
             handle.sync()
             frames += 1
             wall = time.perf_counter() - wall0
-            if frames % 50 == 0:
+            if frames % 10 == 0:
                 rates = (f"{frames / wall:.0f} frames/s, "
                          f"{(robot.physics_steps - steps0) / wall:.0f} steps/s, "
                          f"{(robot.time_s - sim0) / wall:.2f}x real time")
             ahead = (robot.time_s - sim0) - wall
             if ahead > 0:
-                time.sleep(ahead)
+                time.sleep(min(ahead, robot.dt))
     finally:
         handle.close()
     wall = time.perf_counter() - wall0

@@ -28,12 +28,17 @@ FOOT_RGBA = (0.2, 0.4, 1.0, 0.35)       # the feet now
 LANDING_RGBA = (0.1, 0.8, 0.2, 0.5)     # the next landing
 
 
-def camera(robot: live.LiveRobot, distance: float = 1.1, azimuth: float = 140.0,
-           elevation: float = -18.0) -> mujoco.MjvCamera:
-    """A camera that follows the torso."""
+def camera(robot: live.LiveRobot, follow: bool = False, distance: float = 1.1,
+           azimuth: float = 140.0, elevation: float = -18.0) -> mujoco.MjvCamera:
+    """A camera on the robot's start (`follow`: one that follows the torso; a still one
+    keeps a GIF small, its background the same from frame to frame)."""
     cam = mujoco.MjvCamera()
-    cam.type = mujoco.mjtCamera.mjCAMERA_TRACKING
-    cam.trackbodyid = robot.spec.torso_body_id
+    if follow:
+        cam.type = mujoco.mjtCamera.mjCAMERA_TRACKING
+        cam.trackbodyid = robot.spec.torso_body_id
+    else:
+        cam.type = mujoco.mjtCamera.mjCAMERA_FREE
+        cam.lookat[:] = (0.0, 0.0, 0.6 * robot.spec.torso_height_m)
     cam.distance, cam.azimuth, cam.elevation = distance, azimuth, elevation
     return cam
 
@@ -98,16 +103,19 @@ class Frames:
     """A renderer for one robot: `frame()` is its picture now, marks and text on it."""
 
     def __init__(self, robot: live.LiveRobot, width: int, height: int,
-                 text: str = "full", title: str | None = None):
+                 text: str = "full", title: str | None = None, follow: bool = False):
         self.robot, self.text, self.title = robot, text, title
         self.renderer = mujoco.Renderer(robot.model, height, width)
-        self.cam = camera(robot)
+        self.cam = camera(robot, follow)
         self.opt = mujoco.MjvOption()
         self.foot = robot.spec.foot_size_m
 
     def frame(self) -> np.ndarray:
         r = self.renderer
         r.update_scene(self.robot.data, self.cam, self.opt)
+        for flag in (mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_REFLECTION,
+                     mujoco.mjtRndFlag.mjRND_SKYBOX):
+            r.scene.flags[flag] = 0              # fewer colours: a smaller video
         ov = self.robot.overlay()
         decorate(r.scene, ov, self.foot)
         img = r.render()
@@ -127,7 +135,7 @@ def write_video(frames: list[np.ndarray], path: str | os.PathLike, fps: float) -
     path = Path(path)
     if path.suffix == ".gif":
         from PIL import Image   # boundary: as _font
-        ims = [Image.fromarray(f).quantize(colors=128, method=Image.Quantize.MEDIANCUT,
+        ims = [Image.fromarray(f).quantize(colors=64, method=Image.Quantize.MEDIANCUT,
                                            dither=Image.Dither.NONE) for f in frames]
         ims[0].save(path, format="GIF", save_all=True, append_images=ims[1:], loop=0,
                     duration=int(round(1000 / fps)), optimize=True, disposal=1)
@@ -146,7 +154,8 @@ def write_video(frames: list[np.ndarray], path: str | os.PathLike, fps: float) -
 
 def record(robots: list[live.LiveRobot], script: list[tuple[float, live.Action]],
            seconds: float, path, width: int = 480, height: int = 360, fps: float = 25.0,
-           titles: list[str] | None = None, text: str = "full") -> dict:
+           titles: list[str] | None = None, text: str = "full", follow: bool = False
+           ) -> dict:
     """Play `script` on every robot (the same actions at the same times) for `seconds`,
     render them side by side at `fps` and write `path` (.gif or .mp4; atomically: an
     earlier file there stays whole until the new one is). Returns what it
@@ -159,7 +168,7 @@ def record(robots: list[live.LiveRobot], script: list[tuple[float, live.Action]]
     sim_s = render_s = 0.0
     try:
         for r, t in zip(robots, titles):
-            views.append(Frames(r, width, height, text, t))
+            views.append(Frames(r, width, height, text, t, follow))
         for k in range(int(round(seconds * fps))):
             t0 = time.perf_counter()
             while robots[0].time_s < k / fps - 1e-9:      # the robots tick together
