@@ -11,7 +11,6 @@ import pytest
 from pushrec_jax import config as config_lib
 from pushrec_jax.eval import evaluate, live
 
-
 # --- keys and scripts (no MuJoCo) ----------------------------------------------------------
 
 def test_arrows_push_by_the_impulse_shown():

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import os
+import time
 from pathlib import Path
 
 import mujoco
@@ -160,7 +161,6 @@ def record(robots: list[live.LiveRobot], script: list[tuple[float, live.Action]]
     render them side by side at `fps` and write `path` (.gif or .mp4; atomically: an
     earlier file there stays whole until the new one is). Returns what it
     cost: frames, seconds simulated, wall seconds of simulation and of rendering."""
-    import time
     if len({r.dt for r in robots}) != 1:
         raise live.ScriptError("the robots side by side must run one control rate")
     titles = titles or [None] * len(robots)
