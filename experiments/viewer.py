@@ -205,6 +205,7 @@ def interactive(args, cfg, t_start: float) -> dict:
     sim0, steps0 = robot.time_s, robot.physics_steps
     rates = ""
     last_time = robot.data.time
+    first_frame_s = None
     try:
         while handle.is_running():
             wall = time.perf_counter() - wall0
@@ -236,6 +237,8 @@ def interactive(args, cfg, t_start: float) -> dict:
                               "\n".join(b for _, b in lines)))
             handle.sync()
             frames += 1
+            if first_frame_s is None:    # the first tick compiled the walk and the filter
+                first_frame_s = time.perf_counter() - t_start
             wall = time.perf_counter() - wall0
             if frames % 10 == 0:
                 rates = (f"{frames / wall:.0f} frames/s, "
@@ -247,7 +250,8 @@ def interactive(args, cfg, t_start: float) -> dict:
     finally:
         handle.close()
     wall = time.perf_counter() - wall0
-    return {"startup_s": round(startup_s, 2), "wall_s": round(wall, 2), "frames": frames,
+    return {"window_s": round(startup_s, 2), "first_frame_s": first_frame_s and round(
+                first_frame_s, 2), "wall_s": round(wall, 2), "frames": frames,
             "frames_per_s": round(frames / wall, 1),
             "physics_steps_per_s": round((robot.physics_steps - steps0) / wall, 1),
             "real_time_factor": round((robot.time_s - sim0) / wall, 3),

@@ -48,6 +48,7 @@ class SensorConfig:
     """The robot's sensors (paper Sec. III.B): IMU filter, noise, latency."""
 
     filter_tau_s: float = 1.0     # complementary filter: gyro trusted below, accel above
+    com_velocity_tau_s: float = 0.03   # low-pass of the estimated CoM velocity (estimate.py)
     gyro_noise: float = 0.0       # rad/s, standard deviation per reading
     accel_noise: float = 0.0      # m/s^2
     encoder_noise: float = 0.0    # rad
@@ -58,7 +59,7 @@ class SensorConfig:
     latency_max_ticks: int | None = None
 
     def validate(self) -> None:
-        _positive(self, "filter_tau_s")
+        _positive(self, "filter_tau_s", "com_velocity_tau_s")
         for n in ("gyro_noise", "accel_noise", "encoder_noise"):
             v = getattr(self, n)
             if not (math.isfinite(v) and v >= 0):

@@ -18,6 +18,7 @@ Flat named arrays, no pickle (`allow_pickle=False` on load). One file holds:
 | `sensors_json` | the IMU filter and the sensor model |
 | `leg_hip_pos`, `leg_lengths` | float64 (2, 3) hip points (torso frame) and (3,) thigh, shank, ankle-to-sole, m: θ_foot's FK |
 | `leg_joint_sign`, `leg_joint_zero` | float64 (2, 6): leg angle = sign × joint angle + zero, per leg joint (`robot.LegGeometry`) |
+| `com_upper_kg`, `com_upper_com_m`, `com_leg_kg`, `com_leg_com_m` | float64 (), (3,), (2, 6), (2, 6, 3): the mass over the leg chain (`robot.MassModel`): the state estimate's CoM |
 | `control_hz`, `dt_s` | control rate and physics step of training |
 | `bounds_gyro_rad_s`, `bounds_accel_m_s2` | float64 (3,): per axis, the largest magnitude of a reading the runtime believes (`reading_bounds`) |
 | `bounds_encoder_rad` | float64 (12, 2): lowest and highest leg-joint reading believed, role order (the MJCF's range widened by `ENCODER_MARGIN_RAD`) |
@@ -39,6 +40,10 @@ Versions (`SCHEMAS`; `save` writes the last, `load` reads each of them):
 | 5 | `recovery_json`'s `step_add_axis` |
 | 6 | `bounds_gyro_rad_s`, `bounds_accel_m_s2`, `bounds_encoder_rad`: the readings' physical bounds |
 | 7 | `leg_joint_sign`, `leg_joint_zero`: the leg joints' axis signs and zeros (a robot whose joints turn about -y) |
+| 8 | `com_upper_kg`, `com_upper_com_m`, `com_leg_kg`, `com_leg_com_m`: the mass model of the state estimate (`estimate.py`) |
+
+A file before version 8 has no mass model (`Export.mass` None): the runtime then gives no
+state estimate.
 
 A file before version 6 reads with `DEFAULT_BOUNDS`: the gyro's and the accelerometer's
 full scale (`GYRO_FULL_SCALE_RAD_S`, `ACCEL_FULL_SCALE_M_S2`) and, for want of the MJCF's
@@ -101,6 +106,7 @@ class Export(NamedTuple):
     bounds: dict | None = None   # gyro (3,), accel (3,), encoder (12, 2); see `reading_bounds`
     leg_sign: np.ndarray = np.ones((2, 6))    # leg angle = sign * joint angle + zero
     leg_zero: np.ndarray = np.zeros((2, 6))
+    mass: dict | None = None   # upper_kg, upper_com_m, leg_kg, leg_com_m (`robot.MassModel`)
 
     def cells(self) -> tuple[int, ...]:
         return cells(self.edges, self.use)
@@ -240,6 +246,8 @@ def to_arrays(cfg, robot, policy) -> dict[str, np.ndarray]:
                                 robot.spec.leg.ankle_to_sole_m], np.float64),
         leg_joint_sign=np.asarray(robot.spec.leg.sign, np.float64),
         leg_joint_zero=np.asarray(robot.spec.leg.zero, np.float64),
+        **{f"com_{k}": np.asarray(v, np.float64) for k, v in
+           robot.spec.mass._asdict().items()},
         control_hz=np.asarray(cfg.sim.control_hz, np.float32),
         dt_s=np.asarray(cfg.sim.dt_s, np.float32),
         config_json=np.asarray(config_lib.to_json(given)),
@@ -316,6 +324,8 @@ SENSORS_KEYS = ("filter_tau_s",)
 BOUNDS_UNITS = {"gyro": "gyro_rad_s", "accel": "accel_m_s2", "encoder": "encoder_rad"}
 BOUNDS = tuple(f"bounds_{u}" for u in BOUNDS_UNITS.values())
 LEG_FRAME = ("leg_joint_sign", "leg_joint_zero")
+MASS_SHAPES = {"upper_kg": (), "upper_com_m": (3,), "leg_kg": (2, 6), "leg_com_m": (2, 6, 3)}
+MASS = tuple(f"com_{k}" for k in MASS_SHAPES)
 
 
 class Schema(NamedTuple):
@@ -331,7 +341,8 @@ _V4 = _V3._replace(recovery_keys=RECOVERY_V1 + ("mlp_deadband",))     # the MLP'
 _V5 = _V4._replace(recovery_keys=_V4.recovery_keys + ("step_add_axis",))  # re-aimed steps
 _V6 = _V5._replace(arrays=_V5.arrays + BOUNDS)              # the readings' bounds
 _V7 = _V6._replace(arrays=_V6.arrays + LEG_FRAME)           # the leg joints' signs, zeros
-SCHEMAS = {1: _V1, 2: _V2, 3: _V3, 4: _V4, 5: _V5, 6: _V6, 7: _V7}
+_V8 = _V7._replace(arrays=_V7.arrays + MASS)                # the state estimate's masses
+SCHEMAS = {1: _V1, 2: _V2, 3: _V3, 4: _V4, 5: _V5, 6: _V6, 7: _V7, 8: _V8}
 SCHEMA_VERSION = max(SCHEMAS)           # what `save` writes
 CURRENT = SCHEMAS[SCHEMA_VERSION]
 POLICY_KINDS = tuple(CURRENT.kinds)
@@ -378,7 +389,7 @@ def load(path: str | os.PathLike, robot=None) -> Export:
                 sections["sensors_json"], leg_hip_pos, leg_lengths, vals["control_hz"],
                 vals["dt_s"], sections["config_json"], vals["robot_name"],
                 vals["robot_mjcf_sha256"], kind, mlp, version, _bounds(raw, where),
-                *_leg_frame(raw, where))
+                *_leg_frame(raw, where), _mass(raw, where))
     if robot is not None:
         _check_robot(ex, robot, where)
     return ex
@@ -509,6 +520,27 @@ def _leg_frame(raw, where) -> tuple[np.ndarray, np.ndarray]:
             raise ExportError(f"{where}: field 'leg_joint_zero' must be finite floats of "
                               f"shape (2, 6)")
     return np.asarray(sign, np.float64), np.asarray(zero, np.float64)
+
+
+def _mass(raw, where) -> dict | None:
+    """The mass model (`MASS_SHAPES`), finite, masses >= 0 and the upper body's > 0; None
+    for a file before version 8."""
+    if not any(k in raw for k in MASS):
+        return None
+    out = {}
+    for k, shape in MASS_SHAPES.items():
+        field = f"com_{k}"
+        if field not in raw:
+            raise ExportError(f"{where}: missing field '{field}' (the mass model is whole or "
+                              f"absent)")
+        a = raw[field]
+        if a.shape != shape or a.dtype.kind != "f" or not np.all(np.isfinite(a)):
+            raise ExportError(f"{where}: field '{field}' must be finite floats of shape {shape}")
+        out[k] = a.astype(np.float64)
+    if not out["upper_kg"] > 0 or np.any(out["leg_kg"] < 0):
+        raise ExportError(f"{where}: field 'com_upper_kg' must be > 0 and 'com_leg_kg' >= 0")
+    out["upper_kg"] = float(out["upper_kg"])
+    return out
 
 
 def _bounds(raw, where) -> dict[str, np.ndarray]:

@@ -82,6 +82,11 @@ class Output(NamedTuple):
     theta_gyro: np.ndarray     # (2,)
     theta_foot: np.ndarray     # (2,)
     readings_ok: bool = True   # False: a reading non-finite or out of bounds, tick dropped
+    # The state estimate from the support foot, its frame (`estimate`); None for an export
+    # without a mass model (schema version < 8).
+    com: np.ndarray | None = None       # (2,) m
+    com_dot: np.ndarray | None = None   # (2,) m/s
+    xi: np.ndarray | None = None        # (2,) m, the instantaneous capture point ξ = c + ċ τ
 
 
 def _rot_x(a):
@@ -112,6 +117,22 @@ def foot_tilt(q_leg, theta_imu) -> np.ndarray:
     r = _rot_y(theta_imu[1]) @ _rot_x(theta_imu[0]) @ r_foot
     return np.array([math.atan2(r[2, 1], r[2, 2]), math.atan2(-r[2, 0], math.hypot(r[2, 1],
                                                                                    r[2, 2]))])
+
+
+def segment_frames(q, hip_pos, thigh_m: float, shank_m: float):
+    """estimate.segment_frames: one leg's segment origins (6, 3) and rotations (6, 3, 3) in
+    the torso frame for leg angles q (6,)."""
+    r0 = _rot_z(q[0])
+    r1 = r0 @ _rot_x(q[1])
+    r2 = r1 @ _rot_y(q[2])
+    r3 = r1 @ _rot_y(q[2] + q[3])
+    r4 = r3 @ _rot_y(q[4])
+    r5 = r4 @ _rot_x(q[5])
+    down = np.array([0.0, 0.0, -1.0])
+    knee = hip_pos + thigh_m * (r2 @ down)
+    ankle = knee + shank_m * (r3 @ down)
+    return np.stack([hip_pos, hip_pos, hip_pos, knee, ankle, ankle]), np.stack(
+        [r0, r1, r2, r3, r4, r5])
 
 
 def f(x, deadband, gain, punch, saturation) -> np.ndarray:
@@ -174,6 +195,11 @@ class Controller:
         self.gyro_max = np.asarray(bounds["gyro"], np.float64)
         self.accel_max = np.asarray(bounds["accel"], np.float64)
         self.encoder_lo, self.encoder_hi = np.asarray(bounds["encoder"], np.float64).T
+        # The state estimate (`estimate.py`): the mass model, the legs' geometry.
+        self.mass = ex.mass
+        self.hip_pos = None if ex.leg_hip_pos is None else np.asarray(ex.leg_hip_pos)
+        self.leg_lengths = None if ex.leg_lengths is None else np.asarray(ex.leg_lengths)
+        self.com_velocity_tau_s = float(ex.sensors.get("com_velocity_tau_s", 0.03))
         self.reset()
 
     @classmethod
@@ -202,6 +228,9 @@ class Controller:
         self.step_started = False
         self.bad_ticks = 0                 # ticks dropped for a non-finite / out-of-bounds reading
         self._held = None                  # (θ_gyro, θ_foot, hip_q) of the last good tick
+        self.com_feet = None               # (2, 2) the CoM from each sole last tick
+        self.com_dot = np.zeros(2)
+        self._estimate = None              # (c, ċ, ξ) of the last good tick
 
     # --- the pieces, each the NumPy twin of a JAX function ---------------------------------
     def observe(self, gyro, accel, joint_angles, support: int, dt_s: float):
@@ -218,6 +247,55 @@ class Controller:
         q = self.leg_angles(joint_angles)
         leg = q[0:6] if support == LEFT else q[6:12]
         return self.rpy.copy(), w[:2].copy(), foot_tilt(leg, self.rpy)
+
+    @property
+    def estimates(self) -> bool:
+        """Whether the export carries what the state estimate needs (schema version 8)."""
+        return self.mass is not None and self.hip_pos is not None
+
+    def com_in_torso(self, legs) -> np.ndarray:
+        """estimate.com_in_torso: the whole-body CoM (3,) for leg angles (12,)."""
+        m = self.mass
+        total, kg = m["upper_kg"] * m["upper_com_m"], m["upper_kg"]
+        for side in (0, 1):
+            o, r = segment_frames(legs[6 * side:6 * side + 6], self.hip_pos[side],
+                                  *self.leg_lengths[:2])
+            p = o + np.einsum("kij,kj->ki", r, m["leg_com_m"][side])
+            total = total + m["leg_kg"][side] @ p
+            kg += float(m["leg_kg"][side].sum())
+        return total / kg
+
+    def com_from_feet(self, theta_imu, legs):
+        """estimate.com_from_feet: (c (2, 2), height (2,)) from each sole, its frame."""
+        level = _rot_y(theta_imu[1]) @ _rot_x(theta_imu[0])
+        com = self.com_in_torso(legs)
+        thigh, shank, to_sole = self.leg_lengths
+        cs, hs = [], []
+        for side in (0, 1):
+            o, r = segment_frames(legs[6 * side:6 * side + 6], self.hip_pos[side], thigh, shank)
+            sole = o[5] - to_sole * r[5][:, 2]
+            v = level @ (com - sole)
+            rf = level @ r[5]
+            yaw = math.atan2(rf[1, 0], rf[0, 0])
+            c, s = math.cos(yaw), math.sin(yaw)
+            cs.append([c * v[0] + s * v[1], -s * v[0] + c * v[1]])
+            hs.append(v[2])
+        return np.array(cs), np.array(hs)
+
+    def estimate(self, theta_imu, joint_angles, support: int, dt_s: float):
+        """estimate.update: (c, ċ, ξ) from the support foot after one reading (θ_IMU from
+        `observe`); in float32 between ticks, as the JAX state is."""
+        c_feet, _ = self.com_from_feet(theta_imu, self.leg_angles(joint_angles))
+        c = c_feet[support]
+        if self.com_feet is None:
+            c_dot = np.zeros(2)
+        else:
+            raw = (c - self.com_feet[support]) / dt_s
+            alpha = self.com_velocity_tau_s / (self.com_velocity_tau_s + dt_s)
+            c_dot = alpha * self.com_dot + (1.0 - alpha) * raw
+        self.com_feet = c_feet.astype(np.float32).astype(np.float64)
+        self.com_dot = c_dot.astype(np.float32).astype(np.float64)
+        return c, c_dot, c + np.float32(self.tau_s) * c_dot
 
     def leg_angles(self, joint_angles) -> np.ndarray:
         """The 12 leg joints' readings as leg angles (`kinematics.leg_angles`)."""
@@ -313,6 +391,8 @@ class Controller:
         if readings_ok:
             theta_imu, theta_gyro, theta_foot = self.observe(w, a, q, support, dt)
             self._held = (theta_gyro, theta_foot, hip_q)
+            if self.estimates:
+                self._estimate = self.estimate(theta_imu, q, support, dt)
             ps_hip = (self.hip_phase == GOING).astype(np.int64)
             p_aux, theta_target, x_capture = self.act(theta_imu, theta_gyro, theta_foot, ws,
                                                       ps_hip, self.ps_step)
@@ -330,7 +410,8 @@ class Controller:
         return Output(p_aux, theta_target, x_capture, (self.hip_phase == GOING).astype(np.int64),
                       bool(self.ps_step), int(self.swing_leg), bool(pending),
                       self.step_target.copy(), update, hip_offset, self.swing_kp_scale, level,
-                      theta_imu, theta_gyro.copy(), theta_foot.copy(), readings_ok)
+                      theta_imu, theta_gyro.copy(), theta_foot.copy(), readings_ok,
+                      *(self._estimate if self._estimate is not None else (None,) * 3))
 
 
 TILT_MAX = np.array([math.pi, math.pi / 2])   # |roll|, |pitch|: accel_tilt's ranges

@@ -176,6 +176,23 @@ class FootGeometry(NamedTuple):
     center_m: np.ndarray   # (2, 2) box centre from the sole point, x, y
 
 
+class MassModel(NamedTuple):
+    """The robot's mass over the leg chain of `kinematics` (the state estimate's CoM), kg and
+    m, torso frame.
+
+    upper_kg, upper_com_m (3,): the torso, arms and head, rigid at the standing pose.
+    leg_kg (2, 6), leg_com_m (2, 6, 3): per leg, the mass that turns with each joint's
+    segment (the joint's body and the bodies welded to it) and its CoM in that segment's
+    frame: the rotation after that joint, from the hip point (hip yaw, roll, pitch), the
+    knee point (knee) or the ankle point (ankle pitch, roll).
+    """
+
+    upper_kg: float
+    upper_com_m: np.ndarray
+    leg_kg: np.ndarray
+    leg_com_m: np.ndarray
+
+
 @dataclasses.dataclass(frozen=True, eq=False)
 class RobotSpec:
     """Ids, addresses and geometry of one robot, looked up once from the compiled model."""
@@ -197,6 +214,7 @@ class RobotSpec:
     floor_geom_ids: np.ndarray  # (k,) the planes the feet stand on
     leg: LegGeometry
     feet: FootGeometry
+    mass: MassModel
     arm_offset_axes: np.ndarray  # (n - 12, 2): how the hip strategy's arm offset (pitch,
                                  # roll outward) moves each arm and head joint
     q_stand: np.ndarray        # (n,) joint angles of the standing keyframe
@@ -445,6 +463,48 @@ def _leg_geometry(model: mujoco.MjModel, desc: RobotDescription
                        np.array(zeros) + 0.0), []
 
 
+def _mass_model(model: mujoco.MjModel, desc: RobotDescription, leg: LegGeometry,
+                key: int) -> MassModel:
+    """Each body's mass on the segment it turns with (`MassModel`): the legs straight (every
+    leg angle 0, where each segment's frame is the torso's), the arms and head at the
+    standing keyframe, the torso at the origin."""
+    d = mujoco.MjData(model)
+    d.qpos[:] = model.key_qpos[key]
+    torso = model.body(desc.torso_body).id
+    root = model.jnt_qposadr[model.body_jntadr[torso]]
+    d.qpos[root:root + 7] = (0, 0, 0, 1, 0, 0, 0)
+    seg_of = {}
+    for side, names in enumerate((desc.left_leg, desc.right_leg)):
+        for role, n in enumerate(names):
+            j = model.joint(n).id
+            d.qpos[model.jnt_qposadr[j]] = -leg.zero[side, role] * leg.sign[side, role]
+            body = int(model.jnt_bodyid[j])
+            seg_of[body] = max(seg_of.get(body, (side, role)), (side, role))
+    mujoco.mj_kinematics(model, d)
+    hip = leg.hip_pos
+    origin = np.stack([hip, hip, hip, hip - [0, 0, leg.thigh_m],
+                       hip - [0, 0, leg.thigh_m + leg.shank_m],
+                       hip - [0, 0, leg.thigh_m + leg.shank_m]], 1)        # (2, 6, 3)
+    leg_kg, leg_mom = np.zeros((2, N_LEG)), np.zeros((2, N_LEG, 3))
+    up_kg, up_mom = 0.0, np.zeros(3)
+    for b in range(1, model.nbody):
+        if model.body_rootid[b] != model.body_rootid[torso] or model.body_mass[b] == 0:
+            continue
+        x = b
+        while x not in seg_of and x not in (torso, 0):
+            x = int(model.body_parentid[x])
+        m, p = float(model.body_mass[b]), d.xipos[b]
+        if x in seg_of:
+            side, role = seg_of[x]
+            leg_kg[side, role] += m
+            leg_mom[side, role] += m * (p - origin[side, role])
+        else:
+            up_kg, up_mom = up_kg + m, up_mom + m * p
+    com = np.divide(leg_mom, leg_kg[..., None], out=np.zeros_like(leg_mom),
+                    where=leg_kg[..., None] > 0)
+    return MassModel(up_kg, up_mom / up_kg, leg_kg, _nm(com))
+
+
 def _feet(model: mujoco.MjModel, desc: RobotDescription) -> FootGeometry:
     """Both sole boxes from their sole points, in the torso frame at zero joint angles."""
     d = _zero_pose(model, desc)
@@ -535,6 +595,7 @@ def build_spec(model: mujoco.MjModel, desc: RobotDescription = DARWIN_HP) -> Rob
         floor_geom_ids=np.flatnonzero(model.geom_type == mujoco.mjtGeom.mjGEOM_PLANE),
         leg=leg,
         feet=_feet(model, desc),
+        mass=_mass_model(model, desc, leg, key),
         arm_offset_axes=_arm_offset_axes(model, desc),
         q_stand=model.key_qpos[key][qpos_adr].copy(),
         qpos_stand=model.key_qpos[key].copy(),
