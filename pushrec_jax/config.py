@@ -48,7 +48,8 @@ class SensorConfig:
     """The robot's sensors (paper Sec. III.B): IMU filter, noise, latency."""
 
     filter_tau_s: float = 1.0     # complementary filter: gyro trusted below, accel above
-    com_velocity_tau_s: float = 0.03   # low-pass of the estimated CoM velocity (estimate.py)
+    com_velocity_tau_s: float = 0.01   # low-pass of the estimated CoM velocity (estimate.py;
+                                       # experiments/analysis/estimate_accuracy.py: 0 to 0.05)
     gyro_noise: float = 0.0       # rad/s, standard deviation per reading
     accel_noise: float = 0.0      # m/s^2
     encoder_noise: float = 0.0    # rad

@@ -139,8 +139,8 @@ def test_the_bound_moves_the_right_way(model):
     assert np.all(cb.region(far, DIRS, steps=2)[0] >= r2)
     # (a later first step is not always worse with two: at 45° 0.05 s later gains 0.008 N·s)
     assert np.all(cb.region(late, DIRS, steps=2)[0][[0, 4, 8, 12]] <= r2[[0, 4, 8, 12]])
-    with pytest.raises(ValueError, match="steps must be 0, 1 or 2"):
-        cb.captured(model, [[1.0, 0.0]], steps=3)
+    with pytest.raises(ValueError, match="steps must be 0, 1, 2 or 3"):
+        cb.captured(model, [[1.0, 0.0]], steps=4)
 
 
 def test_two_steps_straight_match_their_closed_form(model):
@@ -158,6 +158,49 @@ def test_two_steps_straight_match_their_closed_form(model):
     assert radii[2] == pytest.approx(k * (model.com_xy_m[0] - heel + reach), abs=0.002)
     assert model.ds2_s == pytest.approx((1.0 - _walk().ph2) * _walk().capture_t_step_s,
                                         rel=1e-5)
+
+
+def test_three_steps_straight_match_their_closed_form(model):
+    """Straight from behind (ahead), as two steps with a third at full reach:
+    ξ0 = toe + reach (1 + e^{-T2/τ} + e^{-2 T2/τ}) e^{-T1/τ}; a third step gains less than
+    the second and never loses."""
+    heel, toe, _ = model.sole_box_m
+    r, tau = model.reach_m[0], model.tau_s
+    t1 = model.fire_s + model.ds_s + model.ss_s
+    q = math.exp(-(model.ds2_s + model.ds_s + model.ss_s) / tau)
+    reach = r * (1.0 + q + q * q) * math.exp(-t1 / tau)
+    k = model.mass_kg / tau
+    dirs = [0.0, 90.0, 180.0, 270.0]
+    r3, _ = cb.region(model, dirs, steps=3, resolution_ns=0.001)
+    assert r3[0] == pytest.approx(k * (toe + reach - model.com_xy_m[0]), abs=0.002)
+    assert r3[2] == pytest.approx(k * (model.com_xy_m[0] - heel + reach), abs=0.002)
+    r2, a2 = cb.region(model, DIRS, steps=2)
+    r1, a1 = cb.region(model, DIRS, steps=1)
+    r3, a3 = cb.region(model, DIRS, steps=3)
+    assert np.all(r3 >= r2) and a3 - a2 < a2 - a1
+
+
+def test_three_steps_do_not_hang_on_the_landing_grid(model):
+    """The first two landings are searched on `THREE_STEP_GRID`; a finer grid finds the same
+    region on the walk's model."""
+    dirs = [22.5, 45.0, 157.5, 292.5]
+    coarse, _ = cb.region(model, dirs, steps=3)
+    assert cb._three_steps.__defaults__[0] == cb.THREE_STEP_GRID
+    fine = []
+    for a in dirs:
+        u = np.array([math.cos(math.radians(a)), math.sin(math.radians(a))])
+        # the coarse grid's radius is captured on the fine grid, 0.02 N s more is not
+        pushes = np.outer([coarse[dirs.index(a)], coarse[dirs.index(a)] + 0.02], u)
+        xi = model.com_xy_m + model.tau_s * pushes / model.mass_kg
+        both_lo, both_hi = cb._sole(model, 0.0)
+        outer = model.foot_y_m + model.sole_outboard_m + model.sole_box_m[2]
+        both_lo[1], both_hi[1] = -outer, outer
+        got = np.zeros(2, bool)
+        for stance_y, side in ((model.foot_y_m, -1.0), (-model.foot_y_m, 1.0)):
+            got |= cb._three_steps(model, xi, stance_y, side, both_lo, both_hi, grid=(21, 9))
+        got |= cb.captured(model, pushes, steps=2)
+        fine.append(got.tolist())
+    assert fine == [[True, False]] * len(dirs)
 
 
 def brute_force_two_steps(m, impulse, n=3):

@@ -14,7 +14,8 @@
 linear inverted pendulum can bring inside the support polygon, with no step (ZMP anywhere in
 both soles: the ankle strategy at its best), with one capture step from STOP at the walk's
 timing and reach (`walk.capture_t_step_s`, ph1, ph2, `walk.capture_max_step_m`, the widths),
-`--fire-s` after the push, and with a second capture step after it at the same timing. The
+`--fire-s` after the push, and with a second and a third capture step after it at the same
+timing (`capturability`: the three-step bound searches its first two landings on a grid). The
 walk's numbers come from the default config, an export's (`--params`) and `--set`. NumPy
 only, no MJX: a few seconds.
 
@@ -26,9 +27,10 @@ direction. The runs give the standing CoM (under that table: its p_aux moves it)
 angular momentum per N·s about the CoM and κ, the share of it the robot sheds through its
 feet, weighted by e^{-t/τ}. κ falls as the push grows, so each direction takes the κ of its
 largest push below the first fall, the one nearest its limit. The bounds `no step, shed`,
-`one step, shed` and `two steps, shed` take that CoM and those κ. A direction whose
+`one step, shed`, `two steps, shed` and `three steps, shed` take that CoM and those κ. A
+direction whose
 smallest push fell gives no κ of its own: it takes the smallest of the others (the
-loosest). With a target (below), `shed_for_target` gives, for one and for two steps, the κ
+loosest). With a target (below), `shed_for_target` gives, for one, two and three steps, the κ
 (all directions alike) at which the bound's area is the target's: a controller has to shed
 less than that for the target to lie inside. A MuJoCo C trial takes a second or two; the
 walk's JAX tick compiles once.
@@ -65,6 +67,8 @@ def parse(argv):
     p.add_argument("--resolution", type=float, default=0.01, help="N·s")
     p.add_argument("--max-ns", type=float, default=5.0)
     p.add_argument("--measured", action="append", default=[], metavar="[NAME=]PATH.json")
+    p.add_argument("--target", type=float, default=None, metavar="NS2",
+                   help="the target area, N²s² (default: twice the measured none's)")
     p.add_argument("--shed-from", default=None, metavar="none|default|PATH.npz",
                    help="measure the push's angular momentum and its shedding on this table "
                         "in MuJoCo C, and add the bounds with it")
@@ -86,6 +90,8 @@ def parse(argv):
         cfg.validate()
         if args.directions < 3:
             raise ConfigError(f"--directions must be at least 3, got {args.directions}")
+        if args.target is not None and not args.target > 0:
+            raise ConfigError(f"--target must be a positive area, got {args.target}")
         if not args.fire_s >= 0.0:
             raise ConfigError(f"--fire-s must be >= 0, got {args.fire_s}")
         if not (0.0 < args.resolution <= args.max_ns):
@@ -170,7 +176,8 @@ def main(argv=None) -> int:
     bounds, shed = {}, None
 
     def add_bounds(m, suffix="", per_direction=None):
-        for steps, name in ((0, "no step"), (1, "one step"), (2, "two steps")):
+        for steps, name in ((0, "no step"), (1, "one step"), (2, "two steps"),
+                            (3, "three steps")):
             radii, area = capturability.region(m, directions, steps, args.max_ns,
                                                args.resolution, shed=per_direction)
             bounds[name + suffix] = {"area_ns2": round(area, 3),
@@ -192,11 +199,12 @@ def main(argv=None) -> int:
               "bound": bounds, "measured": measured}
     if shed is not None:
         report["shed"] = shed
-    if "none" in measured:
-        report["target_ns2"] = round(2.0 * measured["none"]["area_ns2"], 3)
+    if "none" in measured or args.target is not None:
+        report["target_ns2"] = round(args.target if args.target is not None
+                                     else 2.0 * measured["none"]["area_ns2"], 3)
         if shed is not None:
             report["shed_for_target"] = {}
-            for steps, name in ((1, "one step"), (2, "two steps")):
+            for steps, name in ((1, "one step"), (2, "two steps"), (3, "three steps")):
                 k = capturability.shed_for_area(model_shed, directions, report["target_ns2"],
                                                 steps, max_ns=args.max_ns,
                                                 resolution_ns=args.resolution)
@@ -281,14 +289,14 @@ def plot(directions, bounds, measured, target_ns2, path):
     a = np.radians(np.concatenate([d, d[:1]]))
     for name, b in bounds.items():
         colour = "tab:purple" if name.endswith(", shed") else "k"
-        ls = {"no": ":", "one": "--", "two": "-"}[name.split()[0]]
+        ls = {"no": ":", "one": "--", "two": "-", "three": "-."}[name.split()[0]]
         r = np.asarray(b["max_impulse_ns"] + b["max_impulse_ns"][:1])
         ax.plot(r * np.cos(a), r * np.sin(a), ls, color=colour, lw=1.5,
                 label=f"LIPM bound, {name}: {b['area_ns2']:.2f} N²s²")
     if target_ns2:
         rc, t = np.sqrt(target_ns2 / np.pi), np.linspace(0, 2 * np.pi, 200)
         ax.plot(rc * np.cos(t), rc * np.sin(t), ":", color="tab:red", lw=1,
-                label=f"2x none's area ({target_ns2:.2f} N²s²) as a circle")
+                label=f"the target ({target_ns2:.2f} N²s²) as a circle")
     lim = 1.1 * max(max(b["max_impulse_ns"]) for b in bounds.values())
     ax.set_xlim(-lim, lim)
     ax.set_ylim(-lim, lim)

@@ -3,7 +3,8 @@
 The measured stability region (`trial.stability_region`) says what our controller does. This
 says what the linear inverted pendulum (paper eq. 1-2, the walk's own model) allows on the
 same feet, the same reach and the same step timing, so a target can be read against both.
-It is the N-step capturability of Koolen et al. (IJRR 2012) for N = 0, 1 and 2, on our feet:
+It is the N-step capturability of Koolen et al. (IJRR 2012) for N = 0, 1, 2 and 3, on our
+feet:
 
 - the push sets the CoM moving at v0 = J / M from where it stands, so the capture point
   (paper eq. 6) starts at ξ0 = c0 + τ v0 (τ = sqrt(z0 / g)) and runs as ξ' = (ξ - p) / τ;
@@ -18,8 +19,11 @@ It is the N-step capturability of Koolen et al. (IJRR 2012) for N = 0, 1 and 2, 
 - 2 steps: after the first touchdown the capture step's DS2 (1 - ph2 of it) and the next
   capture step's DS1 with p in the hull of both soles, then its SS in the landed sole, then
   the old stance foot lands within the walk's reach of the new one; stopped iff ξ at that
-  touchdown lies in the hull of those two soles. A third step would add less again: straight
-  from behind, the k-th step's reach counts e^{-(k-1) T / τ} (0.28 for the second).
+  touchdown lies in the hull of those two soles.
+- 3 steps: the same again from the second touchdown, the first foot stepping once more; the
+  first two landings on a grid (`THREE_STEP_GRID`), the third exact. Each step adds less:
+  straight from behind, the k-th step's reach counts e^{-(k-1) T / τ} (0.28 for the second,
+  0.08 for the third).
 
 A constant p per phase loses nothing: ξ(t) = p + (ξ - p) e^{t/τ} for constant p, and any p(t)
 in a convex sole gives a point of the same set. The soles are boxes in the walk frame
@@ -179,11 +183,56 @@ def _two_steps(m: CaptureModel, xi0, stance_y, swing_side, both_lo, both_hi, chu
     return out
 
 
+THREE_STEP_GRID = (15, 7)   # the first two landings of a three-step capture: dx x width
+# (tests/test_capturability.py: the region is the same on a 21 x 9 grid)
+
+
+def _three_steps(m: CaptureModel, xi0, stance_y, swing_side, both_lo, both_hi,
+                 grid=THREE_STEP_GRID, chunk=4):
+    """(N,) bool: ξ0 (N, 2) stopped by three capture steps: the foot at -stance_y lands at
+    B = A + d1, the foot at stance_y at C = B + d2, the first again at C + d3; the first two
+    landings on a `grid` of the walk's reach (`landings`), the third exact (as the second of
+    `_two_steps`). Between touchdowns: the capture step's DS2 and the next one's DS1 with p
+    in the hull of the two soles, then SS in the landed one."""
+    e1 = np.exp((m.fire_s + m.ds_s) / m.tau_s)
+    e_ss = np.exp(m.ss_s / m.tau_s)
+    e_ds = np.exp((m.ds2_s + m.ds_s) / m.tau_s)
+    a_lo, a_hi = _sole(m, stance_y)
+    d1 = landings(m, swing_side, *grid)                                # A -> B, swing side
+    d2 = landings(m, -swing_side, *grid)                               # B -> C, back
+    i, j = np.meshgrid(np.arange(len(d1)), np.arange(len(d2)), indexing="ij")
+    d1, d2 = d1[i.ravel()], d2[j.ravel()]                              # (L, 2) each
+    r = m.reach_m                                                      # D3: from C, to the
+    d3_lo = np.array([-r[0], min(swing_side * r[1], swing_side * r[2])])    # swing side
+    d3_hi = np.array([r[0], max(swing_side * r[1], swing_side * r[2])])
+    corners = np.array([[x, y] for x in (d3_lo[0], d3_hi[0]) for y in (d3_lo[1], d3_hi[1])])
+    fixed = np.concatenate([np.eye(2), -np.eye(2), corners[:, ::-1] * [1, -1],
+                            corners[:, ::-1] * [-1, 1]])               # (12, 2)
+    perp1, perp2 = d1[:, ::-1] * [1.0, -1.0], d2[:, ::-1] * [1.0, -1.0]
+    u = np.concatenate([np.broadcast_to(fixed, (len(d1),) + fixed.shape), perp1[:, None],
+                        -perp1[:, None], perp2[:, None], -perp2[:, None]], 1)   # (L, K, 2)
+    h_a = _h_box(a_lo, a_hi, -u)                                       # (L, K), at -u
+    h_b = h_a - np.einsum("lkd,ld->lk", u, d1)
+    h_c = h_b - np.einsum("lkd,ld->lk", u, d2)
+    h_cone = np.maximum(_h_box(d3_lo, d3_hi, -u), 0.0)                 # conv({0} ∪ D3)
+    rest = (e1 - 1.0) * _h_box(both_lo, both_hi, -u)                   # DS1 in both soles
+    for e, h in ((e_ss, h_a), (e_ds, np.maximum(h_a, h_b)), (e_ss, h_b),
+                 (e_ds, np.maximum(h_b, h_c)), (e_ss, h_c)):
+        rest = e * rest + (e - 1.0) * h                                # ξ -> e ξ - (e - 1) P
+    gap = rest + h_c + h_cone                                          # ξ - C against the cone
+    scale = e1 * e_ss ** 3 * e_ds ** 2
+    out = np.zeros(len(xi0), bool)
+    for k in range(0, len(xi0), chunk):
+        h_xi = scale * np.einsum("lkd,nd->nlk", u, xi0[k:k + chunk])
+        out[k:k + chunk] = ((h_xi + gap[None]).min(-1) >= 0.0).any(-1)
+    return out
+
+
 def captured(m: CaptureModel, impulse_ns, steps: int = 1) -> np.ndarray:
     """(N,) bool: whether a push of `impulse_ns` (N, 2) N·s on the standing robot can be
-    stopped within `steps` (0, 1 or 2) capture steps, in the LIPM."""
-    if steps not in (0, 1, 2):
-        raise ValueError(f"steps must be 0, 1 or 2, got {steps}")
+    stopped within `steps` (0, 1, 2 or 3) capture steps, in the LIPM."""
+    if steps not in (0, 1, 2, 3):
+        raise ValueError(f"steps must be 0, 1, 2 or 3, got {steps}")
     j = np.atleast_2d(np.asarray(impulse_ns, np.float64))
     z = GRAVITY * m.tau_s ** 2
     xi0 = m.com_xy_m + m.tau_s * j / m.mass_kg * (1.0 + m.shed * m.push_lever_m / z)  # (N, 2)
@@ -201,9 +250,14 @@ def captured(m: CaptureModel, impulse_ns, steps: int = 1) -> np.ndarray:
         # i.e. s d must meet R - A for some s in [0, 1].
         meets = _segment_meets_box(landings(m, swing_side), lo - s_hi, hi - s_lo)
         ok = ok | meets.any(-1)
-        if steps == 2 and not ok.all():
+        if steps >= 2 and not ok.all():
             rest = ~ok
             ok[rest] = _two_steps(m, xi0[rest], stance_y, swing_side, both_lo, both_hi)
+    if steps == 3 and not ok.all():
+        for stance_y, swing_side in ((m.foot_y_m, -1.0), (-m.foot_y_m, 1.0)):
+            rest = ~ok
+            if rest.any():
+                ok[rest] = _three_steps(m, xi0[rest], stance_y, swing_side, both_lo, both_hi)
     return ok
 
 

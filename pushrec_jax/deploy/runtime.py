@@ -47,6 +47,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from pushrec_jax.config import SensorConfig
 from pushrec_jax.deploy import export as export_lib
 
 STOP, DS1, SS, DS2 = 0, 1, 2, 3
@@ -199,7 +200,8 @@ class Controller:
         self.mass = ex.mass
         self.hip_pos = None if ex.leg_hip_pos is None else np.asarray(ex.leg_hip_pos)
         self.leg_lengths = None if ex.leg_lengths is None else np.asarray(ex.leg_lengths)
-        self.com_velocity_tau_s = float(ex.sensors.get("com_velocity_tau_s", 0.03))
+        self.com_velocity_tau_s = float(ex.sensors.get(     # an older export: the default
+            "com_velocity_tau_s", SensorConfig.com_velocity_tau_s))
         self.reset()
 
     @classmethod
