@@ -36,6 +36,9 @@ def main(argv=None) -> int:
     p.add_argument("--every", type=float, default=2.0, help="seconds between pushes")
     p.add_argument("--dt", type=float, default=0.0005)
     p.add_argument("--latency-ticks", type=int, default=0)
+    p.add_argument("--velocity-tau", type=float, default=None, metavar="S",
+                   help="the CoM velocity's low-pass, s (default: the export's "
+                        "sensors.com_velocity_tau_s; 0: none)")
     p.add_argument("--json", action="store_true")
     args = p.parse_args(argv)
     from pushrec_jax import config as config_lib
@@ -52,6 +55,8 @@ def main(argv=None) -> int:
                                         latency_max_ticks=None)).validate()
         if not (0 < args.impulse <= 5 and args.directions >= 1 and args.every >= 1.0):
             raise ConfigError("need 0 < --impulse <= 5, --directions >= 1, --every >= 1")
+        if args.velocity_tau is not None and not args.velocity_tau >= 0:
+            raise ConfigError(f"--velocity-tau must be >= 0, got {args.velocity_tau}")
         robot = presets.load_robot(presets.export_robot(ex, args.params, None), args.dt)
         presets.check_export(args.params, robot, f"--params {args.params}")
         if ex.mass is None:
@@ -67,8 +72,10 @@ def main(argv=None) -> int:
     from pushrec_jax.eval import live
 
     t0 = time.perf_counter()
-    r = live.LiveRobot(cfg, robot, live.tables(cfg, robot, args.params, "table"), "table",
-                       reset_after_s=1.0)
+    tables = live.tables(cfg, robot, args.params, "table")
+    if args.velocity_tau is not None:        # this controller's filter constant
+        tables["table"].com_velocity_tau_s = args.velocity_tau
+    r = live.LiveRobot(cfg, robot, tables, "table", reset_after_s=1.0)
     if args.walk:
         r.apply(live.Action("walk", (args.walk, 0.0)))
     spec, tau = robot.spec, r.tau
@@ -100,7 +107,8 @@ def main(argv=None) -> int:
             errs[name].append(np.asarray(est) - true)
     report = {"params": args.params, "walk_m_s": args.walk, "impulse_ns": args.impulse,
               "directions": args.directions, "dt_s": args.dt,
-              "latency_ticks": args.latency_ticks, "ticks_compared": len(errs["xi"]),
+              "latency_ticks": args.latency_ticks,
+              "velocity_tau_s": tables["table"].com_velocity_tau_s, "ticks_compared": len(errs["xi"]),
               "ticks_down": down, "resets": r.resets}
     for name, e in errs.items():
         e = np.abs(np.asarray(e))
