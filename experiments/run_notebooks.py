@@ -139,8 +139,8 @@ def main(argv=None) -> int:
         try:
             secs = run(path, out_dir / path.name, args.small, args.timeout)
         except Exception as err:   # nbclient's CellExecutionError names the cell
-            print(f"run_notebooks: {path.name} failed: {str(err).splitlines()[0]}",
-                  file=sys.stderr)
+            first = (str(err).strip().splitlines() or [type(err).__name__])[0]
+            print(f"run_notebooks: {path.name} failed: {first}", file=sys.stderr)
             return 1
         size = (out_dir / path.name).stat().st_size
         print(f"{path.name}: {secs:.0f} s, {size / 1e3:.0f} kB", file=sys.stderr)
