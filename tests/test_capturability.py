@@ -372,16 +372,18 @@ def test_script_adds_the_bounds_with_the_push_shed(script, tmp_path, capsys):
                         str(tmp_path / "none.json"), "--figure", str(fig)]) == 0
     out = json.loads(capsys.readouterr().out)
     b, shed = out["bound"], out["shed"]
-    assert list(b) == ["no step", "one step", "two steps", "no step, shed", "one step, shed",
-                       "two steps, shed"]
-    for steps in ("no step", "one step", "two steps"):
+    assert list(b) == ["no step", "one step", "two steps", "three steps", "no step, shed",
+                       "one step, shed", "two steps, shed", "three steps, shed"]
+    for steps in ("no step", "one step", "two steps", "three steps"):
         assert b[steps + ", shed"]["area_ns2"] < b[steps]["area_ns2"]
+    assert b["three steps, shed"]["area_ns2"] >= b["two steps, shed"]["area_ns2"]
     assert len(shed["kappa"]) == 4 and all(0.0 < k < 1.0 for k in shed["kappa"])
     assert np.array(shed["fell"]).shape == (4, 2) and shed["kappa_at_ns"][1] in (0.6, 0.9)
     assert 0.1 < shed["lever_m"] < 0.13
-    assert list(out["shed_for_target"]) == ["one step", "two steps"]
-    one, two = out["shed_for_target"].values()
+    assert list(out["shed_for_target"]) == ["one step", "two steps", "three steps"]
+    one, two, three = out["shed_for_target"].values()
     assert one is None or two is None or 0.0 <= one <= two <= 1.0
+    assert two is None or three is None or two <= three <= 1.0
     assert set(out["measured"]["none"]["share_of_bound"]) == set(b)
     assert fig.stat().st_size > 10_000
 
