@@ -255,13 +255,14 @@ class Controller:
         """Whether the export carries what the state estimate needs (schema version 8)."""
         return self.mass is not None and self.hip_pos is not None
 
-    def com_in_torso(self, legs) -> np.ndarray:
-        """estimate.com_in_torso: the whole-body CoM (3,) for leg angles (12,)."""
+    def com_in_torso(self, legs, frames=None) -> np.ndarray:
+        """estimate.com_in_torso: the whole-body CoM (3,) for leg angles (12,); `frames`,
+        each leg's `segment_frames` if already computed."""
         m = self.mass
         total, kg = m["upper_kg"] * m["upper_com_m"], m["upper_kg"]
+        frames = frames or [self._frames(legs, side) for side in (0, 1)]
         for side in (0, 1):
-            o, r = segment_frames(legs[6 * side:6 * side + 6], self.hip_pos[side],
-                                  *self.leg_lengths[:2])
+            o, r = frames[side]
             p = o + np.einsum("kij,kj->ki", r, m["leg_com_m"][side])
             total = total + m["leg_kg"][side] @ p
             kg += float(m["leg_kg"][side].sum())
@@ -270,11 +271,12 @@ class Controller:
     def com_from_feet(self, theta_imu, legs):
         """estimate.com_from_feet: (c (2, 2), height (2,)) from each sole, its frame."""
         level = _rot_y(theta_imu[1]) @ _rot_x(theta_imu[0])
-        com = self.com_in_torso(legs)
-        thigh, shank, to_sole = self.leg_lengths
+        frames = [self._frames(legs, side) for side in (0, 1)]
+        com = self.com_in_torso(legs, frames)
+        to_sole = self.leg_lengths[2]
         cs, hs = [], []
         for side in (0, 1):
-            o, r = segment_frames(legs[6 * side:6 * side + 6], self.hip_pos[side], thigh, shank)
+            o, r = frames[side]
             sole = o[5] - to_sole * r[5][:, 2]
             v = level @ (com - sole)
             rf = level @ r[5]
@@ -283,6 +285,10 @@ class Controller:
             cs.append([c * v[0] + s * v[1], -s * v[0] + c * v[1]])
             hs.append(v[2])
         return np.array(cs), np.array(hs)
+
+    def _frames(self, legs, side: int):
+        return segment_frames(legs[6 * side:6 * side + 6], self.hip_pos[side],
+                              *self.leg_lengths[:2])
 
     def estimate(self, theta_imu, joint_angles, support: int, dt_s: float):
         """estimate.update: (c, ċ, ξ) from the support foot after one reading (θ_IMU from

@@ -249,6 +249,7 @@ class LiveRobot:
         self.last_push: Push | None = None
         self.ticks = self.physics_steps = 0
         self.resets = -1
+        self.data = mujoco.MjData(self.model)
         self.reset()
 
     # --- state ---------------------------------------------------------------------------
@@ -269,24 +270,19 @@ class LiveRobot:
     def reset(self) -> None:
         """The standing keyframe, the walk in STOP, the filter on its readings; the command
         and the table stay as they are. The same `MjData` (a viewer holds it)."""
-        m, spec = self.model, self.spec
-        if not hasattr(self, "data"):
-            self.data = mujoco.MjData(m)
-        d = self.data
+        m, spec, d = self.model, self.spec, self.data
         mujoco.mj_resetData(m, d)
         d.qpos[:] = spec.qpos_stand
         mujoco.mj_forward(m, d)
         start = self._start(d.sensordata.copy())
         self._w, self._s, self._obs = start.walk, start.sensors, start.obs
-        self._inputs = walk.WalkInputs.zero()
         self._out = None
-        self._r: runtime.Output | None = None
         self.fell_at: float | None = None
         self._pending: np.ndarray | None = None
         # Ticks of the bare walk left before the table takes over: the trials' warm-up
         # (`evaluate.mujoco_trials`: warmup_s and one tick).
         self._settle = int(round(self.settle_s / self.dt)) + 1
-        self._inputs, self._r = walk.WalkInputs.zero(), None
+        self._inputs, self._r = walk.WalkInputs.zero(), None   # runtime.Output once asked
         self.resets += 1
 
     def _restart_controller(self) -> None:
