@@ -203,6 +203,9 @@ TABLE_PRESETS = {
 }
 
 
+STEP_MODES = ("table", "state")   # recovery.step_mode
+
+
 @dataclasses.dataclass(frozen=True)
 class RecoveryConfig:
     """The three low-level strategies (paper Sec. II) and the action's scale."""
@@ -227,9 +230,41 @@ class RecoveryConfig:
     # (off), above it rescaled to the full range: the MLP can leave them off, as the table's
     # deadbands do. p_aux (continuous) is left as it is. 0: no deadband (the table ignores it).
     mlp_deadband: float = 0.0
+    # step: where the capture step lands. "table": the body point + x_capture, latched (paper
+    # eq. 6). "state": from the pivot sole at xi_gain * ξ + x_capture (ξ = c + ċ τ from the
+    # state estimate, `estimate.py`), re-aimed every tick in the air, shortened as ξ runs
+    # away (e^{t/τ}), and followed by further steps while ξ is outside the support polygon.
+    step_mode: str = "table"
+    xi_gain: float = 1.0               # state: the share of ξ the landing follows
+    xi_reaim: bool = True              # state: re-aim at ξ every tick in the air (False:
+                                       # the landing latched when the step fires) ...
+    # ... while the swing is below this share of its way: a late re-aim leaves the foot no
+    # time to get there (the swing leg's servos lag; docs/RECOVERY.md).
+    xi_reaim_until: float = 0.3
+    capture_steps_max: int = 3         # state: capture steps in one recovery at most
+    # state: a capture step lasts at least this share of walk.capture_t_step_s (1: never
+    # shortened; shorter steps land shorter of their aim under position control).
+    capture_t_min_share: float = 1.0
 
     def validate(self) -> None:
         _positive(self, "theta_target_max_rad", "swing_kp_scale", "hip_reach")
+        if self.step_mode not in STEP_MODES:
+            raise ConfigError(f"recovery.step_mode must be table or state, got "
+                              f"{self.step_mode!r}")
+        if not (isinstance(self.xi_gain, (int, float)) and not isinstance(self.xi_gain, bool)
+                and math.isfinite(self.xi_gain) and 0.0 <= self.xi_gain <= 2.0):
+            raise ConfigError(f"recovery.xi_gain must be in [0, 2], got {self.xi_gain!r}")
+        if not isinstance(self.xi_reaim, bool):
+            raise ConfigError(f"recovery.xi_reaim must be true or false, got {self.xi_reaim!r}")
+        v = self.xi_reaim_until
+        if not (isinstance(v, (int, float)) and not isinstance(v, bool) and 0.0 < v <= 1.0):
+            raise ConfigError(f"recovery.xi_reaim_until must be in (0, 1], got {v!r}")
+        n = self.capture_steps_max
+        if not (isinstance(n, int) and not isinstance(n, bool) and 1 <= n <= 8):
+            raise ConfigError(f"recovery.capture_steps_max must be an integer in 1-8, got {n!r}")
+        v = self.capture_t_min_share
+        if not (isinstance(v, (int, float)) and not isinstance(v, bool) and 0.2 <= v <= 1.0):
+            raise ConfigError(f"recovery.capture_t_min_share must be in [0.2, 1], got {v!r}")
         for n in ("p_aux_max_m", "x_capture_max_m", "hip_timeout_s", "hip_return_s"):
             if getattr(self, n) is not None:
                 _positive(self, n)

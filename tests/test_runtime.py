@@ -115,7 +115,7 @@ def test_strategies_match_recovery_step_on_random_sequences(robot, tmp_path):
                      jnp.asarray(True))
         fall_y = np.float32(rng.normal())      # the measured lateral fall (falling_y)
         state, inputs = step(state, a, jnp.asarray(hip_q, jnp.float32), walk, phase.ws, fall_y)
-        pending, update, hip_offset, level, _ = ctl.strategies(
+        pending, update, hip_offset, level, _, _, _ = ctl.strategies(
             np.asarray(a.theta_target), np.asarray(a.x_capture), hip_q.astype(np.float32),
             phase, 0.02, fall_y)
         assert pending == bool(inputs.step_override) and update == bool(inputs.step_update)

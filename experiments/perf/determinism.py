@@ -9,13 +9,18 @@ episode's trial program `--reps` times on those same inputs after one warm-up (i
 compile). Reports the median trials/s, whether every repeat returned the warm-up's
 results bit for bit (`identical`; on a GPU, atomic adds in scatters make repeats differ),
 the largest fitness difference between repeats, and the compiled program's scatter count
-(the ops whose order of addition the flags decide). The flags come from `$XLA_FLAGS` as
-the command was started with; `--json` prints one line.
+(the ops whose order of addition the flags decide), and the SHA-256 of the first call's
+fitnesses (`fitness_sha256`: two processes with the same flags that print the same digest
+computed the same numbers; with `--cold` each compiles afresh, no persistent cache, so
+autotuning runs again and a digest that holds across `--cold` processes is reproducible on
+a fresh machine). The flags come from `$XLA_FLAGS` as the command was started with;
+`--json` prints one line.
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import os
 import re
 import statistics
@@ -32,6 +37,8 @@ def main(argv=None) -> int:
     p.add_argument("--preset", default="robot")
     p.add_argument("--set", action="append", default=[], metavar="a.b=value")
     p.add_argument("--reps", type=int, default=3)
+    p.add_argument("--cold", action="store_true",
+                   help="no persistent compilation cache: compile (and autotune) afresh")
     p.add_argument("--json", action="store_true")
     args = p.parse_args(argv)
     from pushrec_jax.config import ConfigError
@@ -51,7 +58,8 @@ def main(argv=None) -> int:
     from pushrec_jax.jaxsetup import enable_compilation_cache
     from pushrec_jax.learn import train
 
-    enable_compilation_cache()
+    if not args.cold:
+        enable_compilation_cache()
     t = train.Trainer(cfg)
     state = t.init()
     k_ask, k_push = jax.random.split(train.episode_key(0, 0))
@@ -82,7 +90,8 @@ def main(argv=None) -> int:
            "backend": jax.default_backend(), "device_kind": jax.devices()[0].device_kind,
            "trials": n, "reps": args.reps, "first_call_s": round(compile_s, 2),
            "trials_per_s": round(n / statistics.median(secs), 1), "identical": identical,
-           "max_fitness_diff": worst, "scatters": scatters}
+           "max_fitness_diff": worst, "scatters": scatters, "cold": args.cold,
+           "fitness_sha256": hashlib.sha256(ref.fitness.tobytes()).hexdigest()[:16]}
     if args.json:
         print(jsonout.dumps(out))
     else:

@@ -14,6 +14,16 @@
   step fires, except that an axis it left at 0 is taken up once the table asks for it
   (`step_add_axis`: the foot in the air is re-aimed). During the capture step the swing foot
   is levelled with θ_IMU and its leg's servo gain is lowered.
+
+`step_mode = "state"` (beyond the paper) lands the capture step from the state estimate
+(`estimate.py`) instead. The table still decides when a step fires and gives its offset:
+the swing foot lands at xi_gain * ξ + x_capture from the pivot sole (ξ = c + ċ τ, the
+instantaneous capture point, in the pivot foot's frame; the offset's lateral part is
+mirrored for a left or right step). It is re-aimed every tick until the walk's DS2, and the
+step lasts τ ln(1 / d), d the share of the step's reach that ξ already covers (the capture
+point runs away as e^{t/τ}), within [capture_t_min_share, 1] of walk.capture_t_step_s.
+When it lands with ξ still outside the support polygon of both soles, the other foot steps
+next, up to `capture_steps_max` steps.
 """
 
 from __future__ import annotations
@@ -42,12 +52,52 @@ class RecoveryState(NamedTuple):
     step_target: jnp.ndarray  # (2,) x_capture latched when the step strategy fired
     swing_leg: jnp.ndarray    # int: the leg that makes the capture step
     step_started: jnp.ndarray  # bool: the walk has taken the capture step on
+    capture_steps: jnp.ndarray  # int: capture steps fired in this recovery (state mode)
+    landing: jnp.ndarray      # (2,) the landing from the pivot sole (state mode)
 
 
 def initial_state() -> RecoveryState:
     z2 = jnp.zeros(2, jnp.float32)
     return RecoveryState(jnp.zeros(2, jnp.int32), z2, z2, z2, jnp.asarray(False), z2,
-                         jnp.asarray(-1, jnp.int32), jnp.asarray(False))
+                         jnp.asarray(-1, jnp.int32), jnp.asarray(False),
+                         jnp.asarray(0, jnp.int32), z2)
+
+
+class StepGeometry(NamedTuple):
+    """What the state mode needs of the walk (`step_geometry`; the runtime's from the export)."""
+
+    tau: jnp.ndarray            # the LIPM time constant, s
+    capture_reach: jnp.ndarray  # (3,) walk.capture_reach: max |dx|, min and max width, m
+    capture_t_step: jnp.ndarray  # the walk's capture step duration, s
+    foot_edges: jnp.ndarray     # (2, 4) each sole box from its sole point: heel x, toe x,
+                                # right y, left y (foot frame), m
+
+
+def step_geometry(p: walk_lib.WalkParams) -> StepGeometry:
+    return StepGeometry(p.tau, p.capture_reach, p.capture_t_step, p.foot_edges)
+
+
+def in_support(xi, other, edges_pivot, edges_other):
+    """Whether ξ (2,, from the pivot sole, its frame) lies in the support polygon of both
+    soles: either sole box, or between them where their x ranges overlap. `other` (2,) is the
+    other sole from the pivot sole (the feet taken as parallel)."""
+    def box(e, o):
+        return ((xi[0] >= e[0] + o[0]) & (xi[0] <= e[1] + o[0])
+                & (xi[1] >= e[2] + o[1]) & (xi[1] <= e[3] + o[1]))
+    lo = jnp.maximum(edges_pivot[0], edges_other[0] + other[0])
+    hi = jnp.minimum(edges_pivot[1], edges_other[1] + other[0])
+    y_lo = jnp.minimum(edges_pivot[2], edges_other[2] + other[1])
+    y_hi = jnp.maximum(edges_pivot[3], edges_other[3] + other[1])
+    between = (xi[0] >= lo) & (xi[0] <= hi) & (xi[1] >= y_lo) & (xi[1] <= y_hi)
+    return box(edges_pivot, jnp.zeros(2)) | box(edges_other, other) | between
+
+
+def capture_duration(xi, geo: StepGeometry, min_share):
+    """The capture step's duration (s) for ξ (2,) from the pivot sole: τ ln(1 / d), d =
+    max(|ξ_x| / max step, |ξ_y| / max width), within [min_share, 1] x the walk's."""
+    d = jnp.maximum(jnp.abs(xi[0]) / geo.capture_reach[0], jnp.abs(xi[1]) / geo.capture_reach[2])
+    t = geo.tau * jnp.log(1.0 / jnp.maximum(d, 1e-6))
+    return jnp.clip(t, min_share * geo.capture_t_step, geo.capture_t_step)
 
 
 def ps_hip(state: RecoveryState) -> jnp.ndarray:
@@ -77,15 +127,21 @@ def falling_y(obs, tau_s):
 
 
 def step(cfg: RecoveryConfig, state: RecoveryState, action: Action, hip_q, walk_state,
-         ws, dt_s, fall_y=0.0) -> tuple[RecoveryState, walk_lib.WalkInputs]:
+         ws, dt_s, fall_y=0.0, sensed=None, geo: StepGeometry | None = None
+         ) -> tuple[RecoveryState, walk_lib.WalkInputs]:
     """One control tick: the strategies' phases and the walk inputs they produce.
 
     hip_q (2,): measured hip pitch and roll (mean of both legs, from the encoders), rad.
     walk_state / ws: the walk as it stands before this tick's walk step.
     fall_y: the measured lateral fall (`falling_y`), for the pivot foot of a capture step
     whose x_capture has no lateral part (a push from ahead or behind and to one side).
+    sensed, geo (step_mode "state" only): this tick's `estimate.EstimateState` (the CoM from
+    each sole and ċ) and the walk's `StepGeometry`.
     """
     config_lib.require_resolved(cfg, "recovery")
+    state_mode = cfg.step_mode == "state"
+    if state_mode and (sensed is None or geo is None):
+        raise ValueError("recovery.step: step_mode 'state' needs the estimate and the geometry")
     # --- hip: bang-bang with two phases ---------------------------------------------------
     fire = (state.hip_phase == IDLE) & (action.theta_target != 0.0)
     bend = jnp.asarray(HIP_SIGN) * hip_q          # measured torso bend, θ_target's axes
@@ -118,11 +174,39 @@ def step(cfg: RecoveryConfig, state: RecoveryState, action: Action, hip_q, walk_
     added = (target_step == 0.0) & (action.x_capture != 0.0) & cfg.step_add_axis
     update = ps_step & started & ~step_fire & jnp.any(added)
     target_step = jnp.where(update & added, action.x_capture, target_step)
+    count = jnp.where(step_fire, 1, state.capture_steps)
+    landing, step_t = target_step, jnp.float32(0.0)
+    if state_mode:
+        xi = sensed.c_feet + geo.tau * sensed.c_dot     # (2, 2) ξ from each sole
+        # Landed with ξ outside both soles: the other foot steps next, the offset mirrored.
+        pivot_now = jnp.clip(state.swing_leg, 0, 1)     # the foot that has just landed
+        other = sensed.c_feet[pivot_now] - sensed.c_feet[1 - pivot_now]
+        outside = ~in_support(xi[pivot_now], other, geo.foot_edges[pivot_now],
+                              geo.foot_edges[1 - pivot_now])
+        again = finished & outside & (state.capture_steps < cfg.capture_steps_max)
+        ps_step = ps_step | again
+        leg = jnp.where(again, 1 - state.swing_leg, leg)
+        target_step = jnp.where(again, target_step * jnp.array([1.0, -1.0]), target_step)
+        count = jnp.where(again, state.capture_steps + 1, count)
+        started = started & ~again
+        pending = ps_step & ~started
+        pivot = jnp.clip(1 - leg, 0, 1)
+        aim = cfg.xi_gain * xi[pivot] + target_step
+        if cfg.xi_reaim:    # every tick until the walk's DS2
+            update, landing = ps_step & started, aim
+        else:               # latched when the step fires (or fires again)
+            update = jnp.asarray(False)
+            landing = jnp.where(step_fire | again, aim, state.landing)
+        step_t = capture_duration(xi[pivot], geo, cfg.capture_t_min_share)
 
     inputs = walk_lib.WalkInputs.zero()._replace(
         p_aux=action.p_aux,
         step_override=pending,
-        step_target=target_step,
+        step_target=landing,
+        step_from_sole=jnp.asarray(state_mode),
+        step_t=jnp.where(ps_step, step_t, 0.0).astype(jnp.float32),
+        step_keep_body=jnp.asarray(state_mode),
+        reaim_until=jnp.asarray(cfg.xi_reaim_until if state_mode else 1.0, jnp.float32),
         swing_leg=leg,
         swing_kp_scale=jnp.asarray(cfg.swing_kp_scale, jnp.float32),
         hip_offset=jnp.asarray(HIP_SIGN) * hip_offset,
@@ -131,5 +215,6 @@ def step(cfg: RecoveryConfig, state: RecoveryState, action: Action, hip_q, walk_
         step_update=update,
     )
     new = RecoveryState(phase.astype(jnp.int32), target, start, t, ps_step, target_step,
-                        leg.astype(jnp.int32), started)
+                        leg.astype(jnp.int32), started, count.astype(jnp.int32),
+                        jnp.asarray(landing, jnp.float32))
     return new, inputs

@@ -161,13 +161,21 @@ class WalkInputs(NamedTuple):
     swing_level: jnp.ndarray     # (2,) share of θ_IMU (roll, pitch) to level the swing foot by
     arm_offset: jnp.ndarray      # (2,) added to both shoulders: pitch, roll (outward +), rad
     step_update: jnp.ndarray     # bool: re-aim the override step under way at step_target
+    step_from_sole: jnp.ndarray  # bool: step_target is from the support sole, its frame
+                                 # (recovery.step_mode = "state"), not from the body point
+    step_t: jnp.ndarray          # the override step's duration, s (0: walk.capture_t_step_s)
+    step_keep_body: jnp.ndarray  # bool: a re-aim (step_update) moves the swing foot only;
+                                 # the body point keeps its plan
+    reaim_until: jnp.ndarray     # a re-aim is taken while the swing is below this share of
+                                 # its way (1: until DS2)
 
     @staticmethod
     def zero() -> "WalkInputs":
         z = lambda *s: jnp.zeros(s, jnp.float32)  # noqa: E731
         return WalkInputs(z(2), jnp.asarray(False), z(2), jnp.asarray(-1, jnp.int32),
                           jnp.asarray(1.0, jnp.float32), z(2), z(3), z(2, 3), z(2), z(2),
-                          jnp.asarray(False))
+                          jnp.asarray(False), jnp.asarray(False), z(), jnp.asarray(False),
+                          jnp.asarray(1.0, jnp.float32))
 
 
 class WalkState(NamedTuple):
@@ -245,10 +253,12 @@ def plan_landing(p: WalkParams, feet, body, support, velocity, inputs: WalkInput
     yaw = jnp.where(lead[1], 2 * velocity[2] * dt, 0.0)
     rel = jnp.stack([velocity[0] * dt, side * 2 * p.foot_y + lateral, yaw])
     swing_end = pose_global(rel, u_sup)
-    # A capture step lands at the body point + x_capture, beside it by the stance half-width,
-    # kept within reach of the support foot and never across it.
+    # A capture step lands at the body point + x_capture, beside it by the stance half-width
+    # (or, `step_from_sole`, at step_target from the support sole in its frame), kept within
+    # reach of the support foot and never across it.
     capture = body[:2] + _rot2(body[2]) @ (inputs.step_target + jnp.stack([0.0, side * p.foot_y]))
-    rel_c = _rot2(u_sup[2]).T @ (capture - u_sup[:2])
+    rel_c = jnp.where(inputs.step_from_sole, inputs.step_target,
+                      _rot2(u_sup[2]).T @ (capture - u_sup[:2]))
     rel_c = jnp.stack([jnp.clip(rel_c[0], -p.capture_reach[0], p.capture_reach[0]),
                        side * jnp.clip(side * rel_c[1], p.capture_reach[1], p.capture_reach[2])])
     swing_end = jnp.where(use_override, jnp.concatenate([u_sup[:2] + _rot2(u_sup[2]) @ rel_c,
@@ -358,7 +368,9 @@ def _next_step(p: WalkParams, state: WalkState, command: WalkCommand, inputs: Wa
     v_plan = jnp.where(from_stop | ~walk, 0.0, velocity)
     # A capture step may be quicker than the walk's (walk.capture_t_step_s): the capture
     # point runs away as e^{t/τ}, so every 0.05 s less before touchdown is 25 % less to cover.
-    t_step_new = jnp.where(override, p.capture_t_step, p.t_step)
+    # The recovery may set it per step (`inputs.step_t`, recovery.step_mode = "state").
+    t_capture = jnp.where(inputs.step_t > 0.0, inputs.step_t, p.capture_t_step)
+    t_step_new = jnp.where(override, t_capture, p.t_step)
     plan = _plan_step(p, feet, body_now, support, v_plan, inputs, override, t_step_new, landing)
     keep = lambda new, old: jnp.where(start, new, old)  # noqa: E731
     new_state = WalkState(
@@ -399,7 +411,9 @@ def _retarget(p: WalkParams, s: WalkState, inputs: WalkInputs, start, landing: L
     (`step_update`); the body point re-plans its LIPM solution from where it is now."""
     override = inputs.step_override
     ph_now = s.t / s.t_step
-    retarget = (((override & ~s.overridden) | (inputs.step_update & s.overridden))
+    sigma = jnp.clip((ph_now - p.ph1) / (p.ph2 - p.ph1), 0.0, 1.0)   # the swing's share
+    reaim = inputs.step_update & s.overridden & (sigma < inputs.reaim_until)
+    retarget = (((override & ~s.overridden) | reaim)
                 & s.active & ~start & (ph_now < p.ph2)
                 & ((inputs.swing_leg < 0) | (inputs.swing_leg == 1 - s.support)))
     x_now, _, _ = lipm.torso_at(s.t, s.zmp, s.coeffs, p.tau)
@@ -409,14 +423,17 @@ def _retarget(p: WalkParams, s: WalkState, inputs: WalkInputs, start, landing: L
     zmp_r = s.zmp._replace(x1=torso_end_r[:2])
     coeffs_r = lipm.solve_torso(zmp_r, p.tau, t_start=s.t, x_start=x_now)
     re = lambda new, old: jnp.where(retarget, new, old)  # noqa: E731
+    # A re-aim with `step_keep_body` leaves the body point's plan as it was.
+    body = retarget & ~(inputs.step_keep_body & inputs.step_update & s.overridden)
+    rb = lambda new, old: jnp.where(body, new, old)  # noqa: E731
     return s._replace(
         overridden=s.overridden | retarget,
         swing_kp=re(inputs.swing_kp_scale, s.swing_kp),
         closing=s.closing & ~retarget,
         swing_end=re(swing_r, s.swing_end),
-        torso_end=re(torso_end_r, s.torso_end),
-        zmp=lipm.StepZmp(*[re(a, b) for a, b in zip(zmp_r, s.zmp)]),
-        coeffs=lipm.TorsoCoeffs(*[re(a, b) for a, b in zip(coeffs_r, s.coeffs)]))
+        torso_end=rb(torso_end_r, s.torso_end),
+        zmp=lipm.StepZmp(*[rb(a, b) for a, b in zip(zmp_r, s.zmp)]),
+        coeffs=lipm.TorsoCoeffs(*[rb(a, b) for a, b in zip(coeffs_r, s.coeffs)]))
 
 
 def _body_point(p: WalkParams, s: WalkState):

@@ -19,6 +19,7 @@ Flat named arrays, no pickle (`allow_pickle=False` on load). One file holds:
 | `leg_hip_pos`, `leg_lengths` | float64 (2, 3) hip points (torso frame) and (3,) thigh, shank, ankle-to-sole, m: θ_foot's FK |
 | `leg_joint_sign`, `leg_joint_zero` | float64 (2, 6): leg angle = sign × joint angle + zero, per leg joint (`robot.LegGeometry`) |
 | `com_upper_kg`, `com_upper_com_m`, `com_leg_kg`, `com_leg_com_m` | float64 (), (3,), (2, 6), (2, 6, 3): the mass over the leg chain (`robot.MassModel`): the state estimate's CoM |
+| `step_capture_reach_m`, `step_capture_t_step_s`, `step_foot_edges_m` | float64 (3,), (), (2, 4): the capture step's reach (the largest step along x, the least and largest width), its duration and each sole box (heel x, toe x, right y, left y) from its sole point (`recovery.StepGeometry`, for `step_mode` "state") |
 | `control_hz`, `dt_s` | control rate and physics step of training |
 | `bounds_gyro_rad_s`, `bounds_accel_m_s2` | float64 (3,): per axis, the largest magnitude of a reading the runtime believes (`reading_bounds`) |
 | `bounds_encoder_rad` | float64 (12, 2): lowest and highest leg-joint reading believed, role order (the MJCF's range widened by `ENCODER_MARGIN_RAD`) |
@@ -41,9 +42,11 @@ Versions (`SCHEMAS`; `save` writes the last, `load` reads each of them):
 | 6 | `bounds_gyro_rad_s`, `bounds_accel_m_s2`, `bounds_encoder_rad`: the readings' physical bounds |
 | 7 | `leg_joint_sign`, `leg_joint_zero`: the leg joints' axis signs and zeros (a robot whose joints turn about -y) |
 | 8 | `com_upper_kg`, `com_upper_com_m`, `com_leg_kg`, `com_leg_com_m`: the mass model of the state estimate (`estimate.py`) |
+| 9 | `recovery_json`'s `step_mode`, `xi_gain`, `xi_reaim`, `xi_reaim_until`, `capture_steps_max`, `capture_t_min_share`; `step_capture_reach_m`, `step_capture_t_step_s`, `step_foot_edges_m`: what the state step mode needs of the walk (`recovery.StepGeometry`) |
 
 A file before version 8 has no mass model (`Export.mass` None): the runtime then gives no
-state estimate.
+state estimate. A file before version 9 has no step geometry (`Export.step` None) and steps
+in the table mode.
 
 A file before version 6 reads with `DEFAULT_BOUNDS`: the gyro's and the accelerometer's
 full scale (`GYRO_FULL_SCALE_RAD_S`, `ACCEL_FULL_SCALE_M_S2`) and, for want of the MJCF's
@@ -107,6 +110,7 @@ class Export(NamedTuple):
     leg_sign: np.ndarray = np.ones((2, 6))    # leg angle = sign * joint angle + zero
     leg_zero: np.ndarray = np.zeros((2, 6))
     mass: dict | None = None   # upper_kg, upper_com_m, leg_kg, leg_com_m (`robot.MassModel`)
+    step: dict | None = None   # capture_reach, capture_t_step, foot_edges (`StepGeometry`)
 
     def cells(self) -> tuple[int, ...]:
         return cells(self.edges, self.use)
@@ -227,6 +231,7 @@ def to_arrays(cfg, robot, policy) -> dict[str, np.ndarray]:
             raise ExportError(f"{n}: refusing to export non-finite values")
     com_h = robot.spec.com_height_m
     bounds = reading_bounds(robot)
+    step = step_geometry(cfg, robot)
     arrays.update(
         schema_version=np.asarray(SCHEMA_VERSION, np.int32),
         policy_kind=np.asarray(kind),
@@ -248,12 +253,23 @@ def to_arrays(cfg, robot, policy) -> dict[str, np.ndarray]:
         leg_joint_zero=np.asarray(robot.spec.leg.zero, np.float64),
         **{f"com_{k}": np.asarray(v, np.float64) for k, v in
            robot.spec.mass._asdict().items()},
+        **{f"step_{k}": np.asarray(v, np.float64) for k, v in step.items()},
         control_hz=np.asarray(cfg.sim.control_hz, np.float32),
         dt_s=np.asarray(cfg.sim.dt_s, np.float32),
         config_json=np.asarray(config_lib.to_json(given)),
         **{f"bounds_{u}": np.asarray(bounds[k], np.float64) for k, u in BOUNDS_UNITS.items()},
     )
     return arrays
+
+
+def step_geometry(cfg, robot) -> dict:
+    """`recovery.StepGeometry` but τ (the export's `walk_tau_s`), as NumPy: {capture_reach
+    (3,), capture_t_step (), foot_edges (2, 4)} (`STEP_SHAPES`)."""
+    from pushrec_jax.control import walk  # boundary: load() stays JAX-free
+
+    p = walk.walk_params(cfg.walk, robot.spec)
+    return {"capture_reach_m": np.asarray(p.capture_reach), "capture_t_step_s":
+            np.asarray(p.capture_t_step), "foot_edges_m": np.asarray(p.foot_edges)}
 
 
 def robot_desc_name(robot) -> str:
@@ -326,6 +342,10 @@ BOUNDS = tuple(f"bounds_{u}" for u in BOUNDS_UNITS.values())
 LEG_FRAME = ("leg_joint_sign", "leg_joint_zero")
 MASS_SHAPES = {"upper_kg": (), "upper_com_m": (3,), "leg_kg": (2, 6), "leg_com_m": (2, 6, 3)}
 MASS = tuple(f"com_{k}" for k in MASS_SHAPES)
+STEP_SHAPES = {"capture_reach_m": (3,), "capture_t_step_s": (), "foot_edges_m": (2, 4)}
+STEP = tuple(f"step_{k}" for k in STEP_SHAPES)
+STEP_KEYS = ("step_mode", "xi_gain", "xi_reaim", "xi_reaim_until", "capture_steps_max",
+             "capture_t_min_share")
 
 
 class Schema(NamedTuple):
@@ -342,7 +362,9 @@ _V5 = _V4._replace(recovery_keys=_V4.recovery_keys + ("step_add_axis",))  # re-a
 _V6 = _V5._replace(arrays=_V5.arrays + BOUNDS)              # the readings' bounds
 _V7 = _V6._replace(arrays=_V6.arrays + LEG_FRAME)           # the leg joints' signs, zeros
 _V8 = _V7._replace(arrays=_V7.arrays + MASS)                # the state estimate's masses
-SCHEMAS = {1: _V1, 2: _V2, 3: _V3, 4: _V4, 5: _V5, 6: _V6, 7: _V7, 8: _V8}
+_V9 = _V8._replace(arrays=_V8.arrays + STEP,                # the state step mode
+                   recovery_keys=_V8.recovery_keys + STEP_KEYS)
+SCHEMAS = {1: _V1, 2: _V2, 3: _V3, 4: _V4, 5: _V5, 6: _V6, 7: _V7, 8: _V8, 9: _V9}
 SCHEMA_VERSION = max(SCHEMAS)           # what `save` writes
 CURRENT = SCHEMAS[SCHEMA_VERSION]
 POLICY_KINDS = tuple(CURRENT.kinds)
@@ -351,7 +373,7 @@ POLICY_KINDS = tuple(CURRENT.kinds)
 # whatever its version; only an absent one takes its default.
 ARRAY_DEFAULTS = {"leg_hip_pos": None, "leg_lengths": None}   # not recorded
 RECOVERY_DEFAULTS = {k: getattr(config_lib.RecoveryConfig(), k)
-                     for k in ("mlp_deadband", "step_add_axis")}
+                     for k in ("mlp_deadband", "step_add_axis") + STEP_KEYS}
 
 _SCALARS = {"schema_version": "i", "control_hz": "f", "dt_s": "f", "walk_tau_s": "f",
             "walk_com_height_m": "f", "walk_t_step_s": "f", "table_use_ws": "b",
@@ -389,7 +411,10 @@ def load(path: str | os.PathLike, robot=None) -> Export:
                 sections["sensors_json"], leg_hip_pos, leg_lengths, vals["control_hz"],
                 vals["dt_s"], sections["config_json"], vals["robot_name"],
                 vals["robot_mjcf_sha256"], kind, mlp, version, _bounds(raw, where),
-                *_leg_frame(raw, where), _mass(raw, where))
+                *_leg_frame(raw, where), _mass(raw, where), _step(raw, where))
+    if ex.recovery["step_mode"] == "state" and (ex.step is None or ex.mass is None):
+        raise ExportError(f"{where}: field 'recovery_json': step_mode 'state' needs the mass "
+                          f"model and the step geometry (schema version 9)")
     if robot is not None:
         _check_robot(ex, robot, where)
     return ex
@@ -483,6 +508,10 @@ def _sections(vals, version, where) -> dict[str, dict]:
     if not 0.0 <= float(rec["mlp_deadband"]) < 1.0:
         raise ExportError(f"{where}: field 'recovery_json': mlp_deadband must be in [0, 1), "
                           f"got {rec['mlp_deadband']}")
+    try:
+        config_lib.RecoveryConfig(**{k: rec[k] for k in STEP_KEYS}).validate()
+    except (config_lib.ConfigError, TypeError) as err:
+        raise ExportError(f"{where}: field 'recovery_json': {err}") from None
     out["recovery_json"] = rec
     return out
 
@@ -540,6 +569,29 @@ def _mass(raw, where) -> dict | None:
     if not out["upper_kg"] > 0 or np.any(out["leg_kg"] < 0):
         raise ExportError(f"{where}: field 'com_upper_kg' must be > 0 and 'com_leg_kg' >= 0")
     out["upper_kg"] = float(out["upper_kg"])
+    return out
+
+
+def _step(raw, where) -> dict | None:
+    """The step geometry (`STEP_SHAPES`), finite, the reach and duration > 0, each sole box
+    heel < toe and right < left; None for a file before version 9."""
+    if not any(k in raw for k in STEP):
+        return None
+    out = {}
+    for k, shape in STEP_SHAPES.items():
+        field = f"step_{k}"
+        if field not in raw:
+            raise ExportError(f"{where}: missing field '{field}' (the step geometry is whole or "
+                              f"absent)")
+        a = raw[field]
+        if a.shape != shape or a.dtype.kind != "f" or not np.all(np.isfinite(a)):
+            raise ExportError(f"{where}: field '{field}' must be finite floats of shape {shape}")
+        out[k] = a.astype(np.float64)
+    e = out["foot_edges_m"]
+    if np.any(out["capture_reach_m"] <= 0) or not out["capture_t_step_s"] > 0 \
+            or np.any(e[:, 0] >= e[:, 1]) or np.any(e[:, 2] >= e[:, 3]):
+        raise ExportError(f"{where}: fields 'step_*': the reach and duration must be > 0 and "
+                          f"each sole box heel < toe, right < left")
     return out
 
 

@@ -10,6 +10,10 @@ back:
     # out.p_aux -> the walk's auxiliary ZMP; out.hip_offset -> hip pitch / roll joints;
     # out.step_override, out.step_target, out.swing_leg -> the next footstep;
     # out.step_update -> re-aim the capture step under way at out.step_target;
+    # out.step_from_sole: step_target is from the support sole (step_mode "state"), not
+    # from the body point, and a re-aim moves the swing foot only, while the swing is
+    # below out.reaim_until of its way; out.step_t -> the capture step's duration (0: the
+    # walk's own);
     # out.swing_kp_scale, out.swing_level -> the capture step's swing leg.
 
 It computes, in float64, exactly what the JAX controller computes in a trial
@@ -74,7 +78,8 @@ class Output(NamedTuple):
     ps_step: bool              # PS_step
     swing_leg: int             # the leg that makes the capture step (-1: none yet)
     step_override: bool        # the next footstep goes to step_target
-    step_target: np.ndarray    # (2,) m, latched x_capture from the body point
+    step_target: np.ndarray    # (2,) m, latched x_capture from the body point (state mode:
+                               # the landing from the support sole)
     step_update: bool          # the capture step under way is re-aimed at step_target
     hip_offset: np.ndarray     # (2,) rad, hip pitch and roll joint offsets
     swing_kp_scale: float      # swing-leg servo gain scale during the capture step
@@ -88,6 +93,23 @@ class Output(NamedTuple):
     com: np.ndarray | None = None       # (2,) m
     com_dot: np.ndarray | None = None   # (2,) m/s
     xi: np.ndarray | None = None        # (2,) m, the instantaneous capture point ξ = c + ċ τ
+    step_from_sole: bool = False        # step_target is from the support sole, its frame
+                                        # (step_mode "state"), not from the body point
+    step_t: float = 0.0                 # the capture step's duration, s (0: the walk's)
+    reaim_until: float = 1.0            # re-aims taken while the swing is below this share
+
+
+class Strategies(NamedTuple):
+    """`Controller.strategies`: what recovery.step gives the walk, and the hip's bend."""
+
+    pending: bool              # the next footstep goes to step_target
+    update: bool               # the capture step under way is re-aimed
+    hip_offset: np.ndarray     # (2,) rad, hip pitch and roll joint offsets
+    level: np.ndarray          # (2,) share of θ_IMU the swing foot levels out
+    hip_bend: np.ndarray       # (2,) rad, θ_target's axes
+    step_target: np.ndarray    # (2,) m: the latched x_capture from the body point, or (state
+                               # mode) the landing from the pivot sole
+    step_t: float              # s, the capture step's duration (0: the walk's)
 
 
 def _rot_x(a):
@@ -184,6 +206,15 @@ class Controller:
         # Keys an export's version lacks are at their defaults here (`export.load`).
         self.step_add_axis = bool(rec["step_add_axis"])
         self.mlp_deadband = float(rec["mlp_deadband"])    # in [0, 1) (`export.load`)
+        # The capture step's mode (recovery.step_mode; "table" before schema version 9) and
+        # what the state mode needs of the walk (`recovery.StepGeometry`).
+        self.step_mode = str(rec["step_mode"])
+        self.xi_gain = float(rec["xi_gain"])
+        self.xi_reaim = bool(rec["xi_reaim"])
+        self.xi_reaim_until = float(rec["xi_reaim_until"])
+        self.capture_steps_max = int(rec["capture_steps_max"])
+        self.capture_t_min_share = float(rec["capture_t_min_share"])
+        self.step_geo = ex.step
         self.filter_tau_s = float(ex.sensors["filter_tau_s"])
         self.control_hz = float(ex.control_hz)
         self.tau_s = float(ex.walk_tau_s)   # the LIPM time constant (recovery.falling_y)
@@ -228,6 +259,8 @@ class Controller:
         self.step_target = np.zeros(2)
         self.swing_leg = -1
         self.step_started = False
+        self.capture_steps = 0
+        self.landing = np.zeros(2)
         self.bad_ticks = 0                 # ticks dropped for a non-finite / out-of-bounds reading
         self._held = None                  # (θ_gyro, θ_foot, hip_q) of the last good tick
         self.com_feet = None               # (2, 2) the CoM from each sole last tick
@@ -345,8 +378,28 @@ class Controller:
             pivot = LEFT if fall_y > 0 else RIGHT
         return 1 - pivot
 
+    def in_support(self, xi, other, pivot: int) -> bool:
+        """recovery.in_support: ξ (from the pivot sole) within either sole box or between them;
+        `other`, the other sole from the pivot sole."""
+        ep, eo = self.step_geo["foot_edges_m"][pivot], self.step_geo["foot_edges_m"][1 - pivot]
+
+        def box(e, o):
+            return (e[0] + o[0] <= xi[0] <= e[1] + o[0]) and (e[2] + o[1] <= xi[1] <= e[3] + o[1])
+        lo, hi = max(ep[0], eo[0] + other[0]), min(ep[1], eo[1] + other[0])
+        y_lo, y_hi = min(ep[2], eo[2] + other[1]), max(ep[3], eo[3] + other[1])
+        between = (lo <= xi[0] <= hi) and (y_lo <= xi[1] <= y_hi)
+        return box(ep, np.zeros(2)) or box(eo, other) or between
+
+    def capture_duration(self, xi) -> float:
+        """recovery.capture_duration: τ ln(1 / d) within [min share, 1] x the capture step's."""
+        reach, t_cap = self.step_geo["capture_reach_m"], float(self.step_geo["capture_t_step_s"])
+        d = max(abs(xi[0]) / reach[0], abs(xi[1]) / reach[2])
+        t = self.tau_s * math.log(1.0 / max(d, 1e-6))
+        return float(np.clip(t, self.capture_t_min_share * t_cap, t_cap))
+
     def strategies(self, theta_target, x_capture, hip_q, phase: WalkPhase, dt_s, fall_y=0.0):
-        """recovery.step: the phases and the walk inputs, from A and the measured hips."""
+        """recovery.step: the phases and the walk inputs, from A and the measured hips
+        (`Strategies`); with step_mode "state", from this tick's estimate too."""
         fire = (self.hip_phase == IDLE) & (theta_target != 0.0)
         bend = HIP_SIGN * np.asarray(hip_q, np.float64)
         reached = np.abs(bend - self.hip_start) >= self.hip_reach * np.abs(self.hip_target)
@@ -377,8 +430,33 @@ class Controller:
         if update:
             self.step_target = np.where(added, np.asarray(x_capture, np.float64),
                                         self.step_target)
+        if step_fire:
+            self.capture_steps = 1
+        landing, step_t = self.step_target.copy(), 0.0
+        if self.step_mode == "state":
+            xi = self.com_feet + np.float32(self.tau_s) * self.com_dot   # ξ from each sole
+            landed = min(max(self.swing_leg, 0), 1)     # the foot that has just landed
+            other = self.com_feet[landed] - self.com_feet[1 - landed]
+            again = (finished and self.capture_steps < self.capture_steps_max
+                     and not self.in_support(xi[landed], other, landed))
+            if again:
+                self.ps_step, self.step_started = True, False
+                self.swing_leg = 1 - self.swing_leg
+                self.step_target = self.step_target * np.array([1.0, -1.0])
+                self.capture_steps += 1
+            pending = self.ps_step and not self.step_started
+            pivot = min(max(1 - self.swing_leg, 0), 1)
+            aim = self.xi_gain * xi[pivot] + self.step_target
+            if self.xi_reaim:
+                update, landing = self.ps_step and self.step_started, aim
+            else:
+                update = False
+                if step_fire or again:
+                    self.landing = aim.astype(np.float32).astype(np.float64)
+                landing = self.landing.copy()
+            step_t = self.capture_duration(xi[pivot]) if self.ps_step else 0.0
         level = (1.0 if (self.ps_step and self.level_swing) else 0.0) * np.ones(2)
-        return pending, update, HIP_SIGN * hip_bend, level, hip_bend
+        return Strategies(pending, update, HIP_SIGN * hip_bend, level, hip_bend, landing, step_t)
 
     def readings_plausible(self, gyro, accel, joint_angles) -> bool:
         """Every reading finite and within the export's bounds (the 12 leg encoders only)."""
@@ -413,13 +491,14 @@ class Controller:
             p_aux, theta_target, x_capture = zero, zero, zero
         # recovery.falling_y: the lateral tilt τ seconds ahead, toward +y.
         fall_y = -(theta_imu[0] + np.float32(self.tau_s) * theta_gyro[0])
-        pending, update, hip_offset, level, _ = self.strategies(theta_target, x_capture, hip_q,
-                                                                walk_phase, dt, fall_y)
+        st = self.strategies(theta_target, x_capture, hip_q, walk_phase, dt, fall_y)
         return Output(p_aux, theta_target, x_capture, (self.hip_phase == GOING).astype(np.int64),
-                      bool(self.ps_step), int(self.swing_leg), bool(pending),
-                      self.step_target.copy(), update, hip_offset, self.swing_kp_scale, level,
-                      theta_imu, theta_gyro.copy(), theta_foot.copy(), readings_ok,
-                      *(self._estimate if self._estimate is not None else (None,) * 3))
+                      bool(self.ps_step), int(self.swing_leg), bool(st.pending),
+                      st.step_target, bool(st.update), st.hip_offset, self.swing_kp_scale,
+                      st.level, theta_imu, theta_gyro.copy(), theta_foot.copy(), readings_ok,
+                      *(self._estimate if self._estimate is not None else (None,) * 3),
+                      self.step_mode == "state", st.step_t,
+                      self.xi_reaim_until if self.step_mode == "state" else 1.0)
 
 
 TILT_MAX = np.array([math.pi, math.pi / 2])   # |roll|, |pitch|: accel_tilt's ranges

@@ -45,7 +45,7 @@ from brax.envs.base import Env, State  # noqa: E402
 
 from pushrec_jax import config as config_lib
 from pushrec_jax.config import Config  # noqa: E402
-from pushrec_jax.control import policy, recovery, rollout, walk
+from pushrec_jax.control import estimate as estimate_lib, policy, recovery, rollout, walk
 from pushrec_jax.sim import kinematics as kin, physics, sensors  # noqa: E402
 
 OBS_SIZE = 13
@@ -66,6 +66,8 @@ class EnvCarry(NamedTuple):
     variation: physics.Variation  # this trial's masses, friction, P gains (randomize.*)
     command: walk.WalkCommand     # what the walk is asked for (read with env.walk=mixed;
                                   # otherwise the env's one command)
+    estimate: estimate_lib.EstimateState  # the state estimate (recovery.step_mode = "state";
+                                          # otherwise its initial value, never updated)
 
 
 def observation(carry: EnvCarry) -> jnp.ndarray:
@@ -272,7 +274,7 @@ class PushRecoveryEnv(Env):
         carry = EnvCarry(data, loop, recovery.initial_state(), start.walk_ws,
                          jnp.asarray(0, jnp.int32), jnp.asarray(push_step, jnp.int32),
                          jnp.asarray(impulse_ns, jnp.float32), jnp.asarray(False), rng,
-                         variation, self.command_of(phase_index))
+                         variation, self.command_of(phase_index), estimate_lib.initial_state())
         zero = jnp.zeros((), jnp.float32)
         return State(carry, observation(carry), zero, zero, {"fell": zero, "R": zero}, {})
 
@@ -281,9 +283,16 @@ class PushRecoveryEnv(Env):
         loop = carry.loop
         legs = kin.leg_angles(loop.reading.encoders[:12].reshape(2, 6), self.params.leg)
         hip_q = jnp.stack([legs[:, 2].mean(), legs[:, 1].mean()])
+        est = carry.estimate
+        if self.cfg.recovery.step_mode == "state":   # the estimate from the lagged readings
+            est, _ = estimate_lib.update(est, loop.obs.theta_imu, loop.obs.encoders,
+                                         loop.walk.support, self.dt, self.params.tau,
+                                         self.cfg.sensors.com_velocity_tau_s, self.params.leg,
+                                         self.spec.mass)
         rstate, inputs = recovery.step(self.cfg.recovery, carry.recovery, action, hip_q,
                                        loop.walk, carry.ws, self.dt,
-                                       recovery.falling_y(loop.obs, self.params.tau))
+                                       recovery.falling_y(loop.obs, self.params.tau),
+                                       est, recovery.step_geometry(self.params))
         key, sub = jax.random.split(carry.key)
         # Nominal trials skip the model edit altogether.
         variation = carry.variation if self.cfg.randomize.enabled else None
@@ -307,7 +316,7 @@ class PushRecoveryEnv(Env):
         r = jnp.sum(o.theta_gyro**2) + self.g_over_z0 * jnp.sum(o.theta_imu**2)
         reward = jnp.where(ok, -r, 0.0)
         new = EnvCarry(data, new_loop, rstate, out.ws, carry.tick + 1, carry.push_step,
-                       carry.impulse, fell, key, carry.variation, carry.command)
+                       carry.impulse, fell, key, carry.variation, carry.command, est)
         return new, reward
 
     # --- the start states -----------------------------------------------------------------
