@@ -236,10 +236,15 @@ class RecoveryConfig:
     # away (e^{t/τ}), and followed by further steps while ξ is outside the support polygon.
     step_mode: str = "table"
     xi_gain: float = 1.0               # state: the share of ξ the landing follows
+    # state: "sole": the landing is xi_gain * ξ + x_capture from the pivot sole; "plan":
+    # the walk's own landing + xi_gain * (ξ - ξ_plan) + x_capture (ξ_plan: the capture point
+    # the walk's plan expects, `walk.plan_reference`), so walking keeps its stride; it
+    # does better standing and walking (docs/RESULTS.md, the state step mode).
+    xi_reference: str = "plan"
     xi_reaim: bool = True              # state: re-aim at ξ every tick in the air (False:
                                        # the landing latched when the step fires) ...
     # ... while the swing is below this share of its way: a late re-aim leaves the foot no
-    # time to get there (the swing leg's servos lag; docs/RECOVERY.md).
+    # time to get there (the swing leg's servos lag; docs/RESULTS.md, the state step mode).
     xi_reaim_until: float = 0.3
     capture_steps_max: int = 3         # state: capture steps in one recovery at most
     # state: a capture step lasts at least this share of walk.capture_t_step_s (1: never
@@ -254,6 +259,9 @@ class RecoveryConfig:
         if not (isinstance(self.xi_gain, (int, float)) and not isinstance(self.xi_gain, bool)
                 and math.isfinite(self.xi_gain) and 0.0 <= self.xi_gain <= 2.0):
             raise ConfigError(f"recovery.xi_gain must be in [0, 2], got {self.xi_gain!r}")
+        if self.xi_reference not in ("sole", "plan"):
+            raise ConfigError(f"recovery.xi_reference must be sole or plan, got "
+                              f"{self.xi_reference!r}")
         if not isinstance(self.xi_reaim, bool):
             raise ConfigError(f"recovery.xi_reaim must be true or false, got {self.xi_reaim!r}")
         v = self.xi_reaim_until

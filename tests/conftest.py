@@ -148,6 +148,7 @@ UNIT_SECONDS = {
     "tests/test_sharding.py::test_four_devices_train_like_one": 123,
     "tests/test_evaluate_mujoco.py::test_tiny_grid_in_both_engines": 102,
     "tests/test_evaluate_mujoco.py::test_mlp_export_in_both_engines": 85,
+    "tests/test_evaluate_mujoco.py::test_the_state_step_mode_in_both_engines": 150,
     "tests/test_oracle.py::test_script_end_to_end_in_mjx_and_mujoco_c": 66,
     "tests/test_randomize.py::test_randomised_trials_differ_and_stay_finite": 62,
     "tests/test_runtime.py::test_runtime_replays_recorded_trials": 56,

@@ -171,3 +171,21 @@ def test_an_unstable_trial_is_a_fall_flagged_and_counted(robot):
     assert unstable.shape == region.survived.shape == (1, 3, 2)
     assert unstable[..., 1].all() and not unstable[..., 0].any()
     np.testing.assert_allclose(region.max_impulse_ns, [[0.3] * 3])
+
+
+def test_the_state_step_mode_in_both_engines(robot, tmp_path):
+    """An export in the state step mode (the hand-tuned table's trigger and offsets, landing
+    at ξ from the pivot sole): the JAX controller in MJX and the runtime in MuJoCo C take
+    the same pushes: 1 N s survived in every direction, 4 N s nowhere."""
+    cfg = config_lib.apply_overrides(config_lib.Config(), ["recovery.step_mode=state"])
+    path = export.save(tmp_path / "state.npz", cfg, robot, policy.default_table(cfg.table))
+    assert export.load(path).recovery["step_mode"] == "state"
+    out = _run(str(path), "--directions", "4", "--magnitudes", "1", "--max-ns", "1.0",
+               "--json")
+    assert out.returncode == 0, out.stderr[-2000:]
+    r = json.loads(out.stdout)
+    assert r["max_impulse_ns_mjx"] == [1.0] * 4 == r["max_impulse_ns_mujoco"]
+    out = _run(str(path), "--directions", "4", "--magnitudes", "1", "--max-ns", "4.0",
+               "--json")
+    big = json.loads(out.stdout)
+    assert big["area_ns2_mujoco"] == 0.0 == big["area_ns2_mjx"]

@@ -18,7 +18,7 @@ from pushrec_jax.deploy import export, runtime
 
 CFG = dataclasses.replace(
     config_lib.resolved_section(RecoveryConfig(), "recovery", config_lib.Scale()),
-    step_mode="state")
+    step_mode="state", xi_reference="sole")
 DT = 0.02
 
 
@@ -127,6 +127,33 @@ def test_a_late_re_aim_is_not_taken(walk_params, geo):
     assert not np.allclose(after.swing_end, w.swing_end)
 
 
+def test_the_plan_reference_lands_at_the_walks_own_step_plus_the_error(walk_params, geo):
+    wstate = walk.initial_state(walk_params)
+    xi_plan, own = walk.plan_reference(walk_params, wstate)
+    # Standing: the planned CoM over the middle of the feet, no velocity; the other foot's
+    # own landing is where it stands, beside.
+    foot_y = float(walk_params.foot_y)
+    np.testing.assert_allclose(np.asarray(xi_plan)[:, 1], [-foot_y, foot_y], atol=1e-5)
+    np.testing.assert_allclose(own, [[0.0, -2 * foot_y], [0.0, 2 * foot_y]], atol=1e-6)
+    cfg = dataclasses.replace(CFG, xi_reference="plan")
+    c_feet = np.asarray(xi_plan) + [0.02, 0.0]            # the CoM 2 cm ahead of the plan
+    _, inputs = recovery.step(cfg, recovery.initial_state(), _action((0.01, 0.0)),
+                              jnp.zeros(2), wstate, walk.STOP, DT, 0.0,
+                              _sensed(c_feet, (0.1, 0.0)), geo, (xi_plan, own))
+    pivot = 1 - int(inputs.swing_leg)
+    err = np.array([0.02 + float(geo.tau) * 0.1, 0.0])
+    np.testing.assert_allclose(inputs.step_target, np.asarray(own)[pivot] + err + [0.01, 0.0],
+                               atol=1e-5)
+    with pytest.raises(ValueError, match="needs the walk's plan_reference"):
+        recovery.step(cfg, recovery.initial_state(), _action((0.01, 0.0)), jnp.zeros(2),
+                      wstate, walk.STOP, DT, 0.0, _sensed(c_feet), geo)
+    # Walking: ξ_plan leads the support sole by the body's motion, the stride by v t_step.
+    walking = wstate._replace(active=jnp.asarray(True), velocity=jnp.array([0.1, 0.0, 0.0]))
+    _, own = walk.plan_reference(walk_params, walking)
+    np.testing.assert_allclose(np.asarray(own)[:, 0], 0.1 * float(walk_params.t_step),
+                               rtol=1e-5)
+
+
 def _landed(walk_params, geo, xi_landed):
     """A capture step by the right foot that has just ended, ξ at `xi_landed` from it."""
     wstate = walk.initial_state(walk_params)
@@ -199,23 +226,28 @@ class _Walk(NamedTuple):      # the three fields of the walk state recovery.step
     active: jnp.ndarray
 
 
-@pytest.mark.parametrize("reaim", [True, False])
-def test_runtime_steps_from_the_state_as_jax_does(robot, tmp_path, walk_params, reaim):
-    cfg, ctl = _state_controller(robot, tmp_path, [f"recovery.xi_reaim={str(reaim).lower()}"])
+@pytest.mark.parametrize("reaim, reference", [(True, "sole"), (False, "sole"),
+                                               (True, "plan")])
+def test_runtime_steps_from_the_state_as_jax_does(robot, tmp_path, walk_params, reaim,
+                                                  reference):
+    cfg, ctl = _state_controller(robot, tmp_path, [f"recovery.xi_reaim={str(reaim).lower()}",
+                                                   f"recovery.xi_reference={reference}"])
     assert ctl.step_mode == "state" and ctl.estimates
     rec = config_lib.resolved(cfg, robot.spec.scale).recovery
     geo = recovery.step_geometry(walk_params)
     np.testing.assert_allclose(ctl.step_geo["foot_edges_m"], geo.foot_edges, atol=1e-7)
-    step = jax.jit(lambda s, a, q, w, ws, fy, sn: recovery.step(rec, s, a, q, w, ws, DT, fy,
-                                                                sn, geo))
+    step = jax.jit(lambda s, a, q, w, ws, fy, sn, pl: recovery.step(rec, s, a, q, w, ws, DT,
+                                                                    fy, sn, geo, pl))
     state = recovery.initial_state()
     rng = np.random.default_rng(3)
     fired = refired = 0
     for _ in range(400):
         cap = rng.normal(0, 0.03, 2) * (rng.random() < 0.1)
         a = Action(jnp.zeros(2), jnp.zeros(2), jnp.asarray(cap, jnp.float32))
+        plan = tuple(rng.normal(0, 0.05, (2, 2, 2)).astype(np.float32))
         phase = runtime.WalkPhase(int(rng.integers(4)), int(rng.integers(2)),
-                                  bool(rng.random() < 0.5))
+                                  bool(rng.random() < 0.5), *(np.asarray(x, np.float64)
+                                                              for x in plan))
         c_feet = (rng.normal(0, 0.04, (2, 2)) + [[0.0, 0.04], [0.0, -0.04]]).astype(np.float32)
         c_dot = rng.normal(0, 0.3, 2).astype(np.float32)
         ctl.com_feet, ctl.com_dot = c_feet.astype(np.float64), c_dot.astype(np.float64)
@@ -223,7 +255,8 @@ def test_runtime_steps_from_the_state_as_jax_does(robot, tmp_path, walk_params, 
         before = int(state.capture_steps)
         w = _Walk(jnp.asarray(phase.support), jnp.asarray(phase.on_capture_step),
                   jnp.asarray(True))
-        state, inputs = step(state, a, jnp.zeros(2), w, phase.ws, fall_y, _sensed(c_feet, c_dot))
+        state, inputs = step(state, a, jnp.zeros(2), w, phase.ws, fall_y, _sensed(c_feet, c_dot),
+                             tuple(jnp.asarray(x) for x in plan))
         st = ctl.strategies(np.zeros(2), cap.astype(np.float32), np.zeros(2), phase, DT, fall_y)
         fired += int(state.capture_steps) == 1 and before != 1
         refired += int(state.capture_steps) > before > 0
@@ -234,6 +267,18 @@ def test_runtime_steps_from_the_state_as_jax_does(robot, tmp_path, walk_params, 
         assert st.step_t == pytest.approx(float(inputs.step_t), abs=1e-5)
         assert ctl.xi_reaim_until == pytest.approx(float(inputs.reaim_until))
     assert fired >= 3 and refired >= 1     # the sequence fired steps and followed one up
+
+
+def test_the_plan_reference_is_asked_of_the_robots_walk(robot, tmp_path):
+    _, ctl = _state_controller(robot, tmp_path, ["recovery.xi_reference=plan"])
+    assert ctl.needs_plan
+    args = (np.zeros(3), np.array([0.0, 0.0, 9.81]), np.zeros(20))
+    with pytest.raises(ValueError, match=r"walk_phase.xi_plan is needed"):
+        ctl.step(*args, runtime.WalkPhase(0, 0, False))
+    with pytest.raises(ValueError, match=r"walk_phase.landing_plan must be \(2, 2\)"):
+        ctl.step(*args, runtime.WalkPhase(0, 0, False, np.zeros((2, 2)), np.zeros(3)))
+    out = ctl.step(*args, runtime.WalkPhase(0, 0, False, np.zeros((2, 2)), np.zeros((2, 2))))
+    assert out.readings_ok
 
 
 def test_an_export_in_the_state_mode_needs_its_geometry(robot, tmp_path):

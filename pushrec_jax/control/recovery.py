@@ -17,12 +17,15 @@
 
 `step_mode = "state"` (beyond the paper) lands the capture step from the state estimate
 (`estimate.py`) instead. The table still decides when a step fires and gives its offset:
-the swing foot lands at xi_gain * ξ + x_capture from the pivot sole (ξ = c + ċ τ, the
+the swing foot lands at the walk's own landing + xi_gain * (ξ - ξ_plan) + x_capture from
+the pivot sole (`xi_reference` "plan"; ξ_plan the capture point the walk's plan expects,
+`walk.plan_reference`), or at xi_gain * ξ + x_capture from it ("sole"); ξ = c + ċ τ, the
 instantaneous capture point, in the pivot foot's frame; the offset's lateral part is
-mirrored for a left or right step). It is re-aimed every tick until the walk's DS2, and the
-step lasts τ ln(1 / d), d the share of the step's reach that ξ already covers (the capture
-point runs away as e^{t/τ}), within [capture_t_min_share, 1] of walk.capture_t_step_s.
-When it lands with ξ still outside the support polygon of both soles, the other foot steps
+mirrored for a left or right step. It is re-aimed every tick while the swing is below
+`xi_reaim_until` of its way (the swing foot only: the body keeps its plan), or latched
+(`xi_reaim` false). The step lasts τ ln(1 / d), d the share of the step's reach that ξ
+already covers (the capture point runs away as e^{t/τ}), within [capture_t_min_share, 1]
+of walk.capture_t_step_s (by default 1: never shortened). When it lands with ξ still outside the support polygon of both soles, the other foot steps
 next, up to `capture_steps_max` steps.
 """
 
@@ -127,7 +130,7 @@ def falling_y(obs, tau_s):
 
 
 def step(cfg: RecoveryConfig, state: RecoveryState, action: Action, hip_q, walk_state,
-         ws, dt_s, fall_y=0.0, sensed=None, geo: StepGeometry | None = None
+         ws, dt_s, fall_y=0.0, sensed=None, geo: StepGeometry | None = None, plan=None
          ) -> tuple[RecoveryState, walk_lib.WalkInputs]:
     """One control tick: the strategies' phases and the walk inputs they produce.
 
@@ -136,12 +139,15 @@ def step(cfg: RecoveryConfig, state: RecoveryState, action: Action, hip_q, walk_
     fall_y: the measured lateral fall (`falling_y`), for the pivot foot of a capture step
     whose x_capture has no lateral part (a push from ahead or behind and to one side).
     sensed, geo (step_mode "state" only): this tick's `estimate.EstimateState` (the CoM from
-    each sole and ċ) and the walk's `StepGeometry`.
+    each sole and ċ) and the walk's `StepGeometry`; with `xi_reference` "plan" also `plan`,
+    `walk.plan_reference`'s (ξ_plan, the walk's own landing), (2, 2) each from each sole.
     """
     config_lib.require_resolved(cfg, "recovery")
     state_mode = cfg.step_mode == "state"
     if state_mode and (sensed is None or geo is None):
         raise ValueError("recovery.step: step_mode 'state' needs the estimate and the geometry")
+    if state_mode and cfg.xi_reference == "plan" and plan is None:
+        raise ValueError("recovery.step: xi_reference 'plan' needs the walk's plan_reference")
     # --- hip: bang-bang with two phases ---------------------------------------------------
     fire = (state.hip_phase == IDLE) & (action.theta_target != 0.0)
     bend = jnp.asarray(HIP_SIGN) * hip_q          # measured torso bend, θ_target's axes
@@ -191,7 +197,11 @@ def step(cfg: RecoveryConfig, state: RecoveryState, action: Action, hip_q, walk_
         started = started & ~again
         pending = ps_step & ~started
         pivot = jnp.clip(1 - leg, 0, 1)
-        aim = cfg.xi_gain * xi[pivot] + target_step
+        if cfg.xi_reference == "plan":
+            xi_plan, own = plan
+            aim = own[pivot] + cfg.xi_gain * (xi[pivot] - xi_plan[pivot]) + target_step
+        else:
+            aim = cfg.xi_gain * xi[pivot] + target_step
         if cfg.xi_reaim:    # every tick until the walk's DS2
             update, landing = ps_step & started, aim
         else:               # latched when the step fires (or fires again)

@@ -436,6 +436,33 @@ def _retarget(p: WalkParams, s: WalkState, inputs: WalkInputs, start, landing: L
         coeffs=lipm.TorsoCoeffs(*[rb(a, b) for a, b in zip(coeffs_r, s.coeffs)]))
 
 
+def plan_reference(p: WalkParams, s: WalkState):
+    """What the walk's plan expects, from each sole in that foot's frame (planned poses, the
+    swing foot's at its landing):
+    its capture point ξ_plan (2, 2) = the planned CoM (the body point + the standing CoM
+    offset) + τ × the body point's velocity, and the other foot's own next landing (2, 2)
+    (one stride of the command ahead, the stance width beside; standing: beside). The
+    state step mode's `xi_reference = "plan"` lands at the latter + (ξ − ξ_plan)."""
+    t_in = jnp.where(s.active, s.t, 0.0)
+    _, v, _ = lipm.torso_at(t_in, s.zmp, s.coeffs, p.tau)
+    body, _, _ = _body_point(p, s)
+    v = jnp.where(s.active, v, 0.0)
+    com = body[:2] + _rot2(body[2]) @ p.com_offset
+    xi_walk = com + p.tau * v
+    stride = jnp.where(s.active, s.velocity[0] * p.t_step, 0.0)
+    # Where each sole is planned to be once down: the swing foot at its landing (in DS2 it
+    # is the pivot).
+    swing = 1 - s.support
+    feet = s.feet.at[swing].set(jnp.where(s.active, s.swing_end, s.feet[swing]))
+    xi, landing = [], []
+    for f in (LEFT, RIGHT):
+        rot = _rot2(feet[f, 2]).T
+        xi.append(rot @ (xi_walk - feet[f, :2]))
+        side = 1.0 if f == RIGHT else -1.0        # the other foot is to the left of the right
+        landing.append(jnp.stack([stride, side * 2.0 * p.foot_y]))
+    return jnp.stack(xi), jnp.stack(landing)
+
+
 def _body_point(p: WalkParams, s: WalkState):
     """The body point and yaw (3,: m, m, rad, walk frame) and the reference ZMP p_ref (2,, m)
     at this tick: the step's LIPM solution while stepping, the feet's midpoint in STOP; and

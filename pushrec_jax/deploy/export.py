@@ -42,7 +42,7 @@ Versions (`SCHEMAS`; `save` writes the last, `load` reads each of them):
 | 6 | `bounds_gyro_rad_s`, `bounds_accel_m_s2`, `bounds_encoder_rad`: the readings' physical bounds |
 | 7 | `leg_joint_sign`, `leg_joint_zero`: the leg joints' axis signs and zeros (a robot whose joints turn about -y) |
 | 8 | `com_upper_kg`, `com_upper_com_m`, `com_leg_kg`, `com_leg_com_m`: the mass model of the state estimate (`estimate.py`) |
-| 9 | `recovery_json`'s `step_mode`, `xi_gain`, `xi_reaim`, `xi_reaim_until`, `capture_steps_max`, `capture_t_min_share`; `step_capture_reach_m`, `step_capture_t_step_s`, `step_foot_edges_m`: what the state step mode needs of the walk (`recovery.StepGeometry`) |
+| 9 | `recovery_json`'s `step_mode`, `xi_gain`, `xi_reference`, `xi_reaim`, `xi_reaim_until`, `capture_steps_max`, `capture_t_min_share`; `step_capture_reach_m`, `step_capture_t_step_s`, `step_foot_edges_m`: what the state step mode needs of the walk (`recovery.StepGeometry`) |
 
 A file before version 8 has no mass model (`Export.mass` None): the runtime then gives no
 state estimate. A file before version 9 has no step geometry (`Export.step` None) and steps
@@ -344,8 +344,8 @@ MASS_SHAPES = {"upper_kg": (), "upper_com_m": (3,), "leg_kg": (2, 6), "leg_com_m
 MASS = tuple(f"com_{k}" for k in MASS_SHAPES)
 STEP_SHAPES = {"capture_reach_m": (3,), "capture_t_step_s": (), "foot_edges_m": (2, 4)}
 STEP = tuple(f"step_{k}" for k in STEP_SHAPES)
-STEP_KEYS = ("step_mode", "xi_gain", "xi_reaim", "xi_reaim_until", "capture_steps_max",
-             "capture_t_min_share")
+STEP_KEYS = ("step_mode", "xi_gain", "xi_reference", "xi_reaim", "xi_reaim_until",
+             "capture_steps_max", "capture_t_min_share")
 
 
 class Schema(NamedTuple):

@@ -66,6 +66,11 @@ class WalkPhase(NamedTuple):
     ws: int                 # walk state WS: STOP 0, DS1 1, SS 2, DS2 3
     support: int            # support foot: 0 left, 1 right
     on_capture_step: bool   # the walk is executing an overridden (capture) step
+    # Only for an export in the state step mode with xi_reference "plan", from each sole in
+    # that foot's frame (left, right), m (`walk.plan_reference`): the capture point the
+    # walk's plan expects, and the other foot's own next landing.
+    xi_plan: np.ndarray | None = None       # (2, 2)
+    landing_plan: np.ndarray | None = None  # (2, 2)
 
 
 class Output(NamedTuple):
@@ -210,6 +215,7 @@ class Controller:
         # what the state mode needs of the walk (`recovery.StepGeometry`).
         self.step_mode = str(rec["step_mode"])
         self.xi_gain = float(rec["xi_gain"])
+        self.xi_reference = str(rec["xi_reference"])
         self.xi_reaim = bool(rec["xi_reaim"])
         self.xi_reaim_until = float(rec["xi_reaim_until"])
         self.capture_steps_max = int(rec["capture_steps_max"])
@@ -282,6 +288,12 @@ class Controller:
         q = self.leg_angles(joint_angles)
         leg = q[0:6] if support == LEFT else q[6:12]
         return self.rpy.copy(), w[:2].copy(), foot_tilt(leg, self.rpy)
+
+    @property
+    def needs_plan(self) -> bool:
+        """Whether `step` needs `WalkPhase.xi_plan` and `landing_plan` (the state step mode
+        with xi_reference "plan")."""
+        return self.step_mode == "state" and self.xi_reference == "plan"
 
     @property
     def estimates(self) -> bool:
@@ -446,7 +458,12 @@ class Controller:
                 self.capture_steps += 1
             pending = self.ps_step and not self.step_started
             pivot = min(max(1 - self.swing_leg, 0), 1)
-            aim = self.xi_gain * xi[pivot] + self.step_target
+            if self.xi_reference == "plan":
+                xi_plan = np.asarray(phase.xi_plan, np.float64)[pivot]
+                own = np.asarray(phase.landing_plan, np.float64)[pivot]
+                aim = own + self.xi_gain * (xi[pivot] - xi_plan) + self.step_target
+            else:
+                aim = self.xi_gain * xi[pivot] + self.step_target
             if self.xi_reaim:
                 update, landing = self.ps_step and self.step_started, aim
             else:
@@ -470,7 +487,8 @@ class Controller:
              ) -> Output:
         """One control tick (dt_s defaults to 1 / the export's control rate)."""
         dt = 1.0 / self.control_hz if dt_s is None else dt_s
-        w, a, q, ws, support, dt = _check_step_args(gyro, accel, joint_angles, walk_phase, dt)
+        w, a, q, ws, support, dt = _check_step_args(gyro, accel, joint_angles, walk_phase, dt,
+                                                    self.needs_plan)
         readings_ok = self.readings_plausible(w, a, q)
         legs = self.leg_angles(q)
         hip_q = np.array([(legs[2] + legs[8]) / 2, (legs[1] + legs[7]) / 2])
@@ -541,7 +559,7 @@ def _integer(name, x, allowed, what) -> int:
     return int(v)
 
 
-def _check_step_args(gyro, accel, joint_angles, walk_phase, dt):
+def _check_step_args(gyro, accel, joint_angles, walk_phase, dt, needs_plan=False):
     """`Controller.step`'s arguments as float64 arrays, ints and a float, or a ValueError
     naming the one that is wrong (readings non-finite or out of bounds pass: `step` drops
     those ticks)."""
@@ -549,7 +567,7 @@ def _check_step_args(gyro, accel, joint_angles, walk_phase, dt):
     a = _vector("step", "accel", accel, 3, "3 specific forces (m/s^2, x y z)")
     q = _vector("step", "joint_angles", joint_angles, 12, "the joint angles in role order, at "
                 "least the 12 leg joints", at_least=True)
-    if not all(hasattr(walk_phase, k) for k in WalkPhase._fields):
+    if not all(hasattr(walk_phase, k) for k in WalkPhase._fields[:3]):
         raise ValueError(f"runtime.Controller.step: walk_phase must be a WalkPhase(ws, support, "
                          f"on_capture_step), got {type(walk_phase).__name__}")
     ws = _integer("walk_phase.ws", walk_phase.ws, (STOP, DS1, SS, DS2),
@@ -560,6 +578,17 @@ def _check_step_args(gyro, accel, joint_angles, walk_phase, dt):
     if not (isinstance(on_step, (bool, np.bool_)) or _real(on_step) in (0.0, 1.0)):
         raise ValueError(f"runtime.Controller.step: walk_phase.on_capture_step must be True "
                          f"or False, got {on_step!r}")
+    plan_needed = needs_plan
+    for name in ("xi_plan", "landing_plan"):
+        v = getattr(walk_phase, name, None)
+        if plan_needed and v is None:
+            raise ValueError(f"runtime.Controller.step: walk_phase.{name} is needed (an export "
+                             f"in the state step mode with xi_reference 'plan'), got None")
+        if v is not None:
+            a2 = np.asarray(v, np.float64) if np.ndim(v) else None
+            if a2 is None or a2.shape != (2, 2) or not np.all(np.isfinite(a2)):
+                raise ValueError(f"runtime.Controller.step: walk_phase.{name} must be (2, 2) "
+                                 f"finite numbers (m, from each sole), got {v!r:.60}")
     dt_s = _real(dt)
     if dt_s is None or not (dt_s > 0 and math.isfinite(dt_s)):
         raise ValueError(f"runtime.Controller.step: dt_s must be a positive number of "

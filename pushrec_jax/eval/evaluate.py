@@ -191,6 +191,7 @@ class _NativeLoop(NamedTuple):
     sense: Callable            # (sensor state, sensordata, support) -> (sensor state, obs)
     start: Callable            # sensordata -> the start state of the tick loop
     zero: walk.WalkInputs      # the walk's inputs with no high level
+    plan: Callable             # walk state -> walk.plan_reference (the state step mode's)
     n_ticks: int               # ticks of a trial
     push_step: int             # the MuJoCo step the push is delivered in
     latency_ticks: int
@@ -216,6 +217,7 @@ def _native_loop(cfg, robot) -> _NativeLoop:
         start=jax.jit(lambda sd: rollout.start_loop(robot, cfg, params,
                                                     rollout._SensorData(sd))),
         zero=walk.WalkInputs.zero(),
+        plan=jax.jit(lambda w: walk.plan_reference(params, w)),
         n_ticks=int(round(cfg.env.trial_s / dt)),
         push_step=int(round(cfg.push.time_s / cfg.sim.dt_s)),
         latency_ticks=cfg.sensors.latency_ticks,
@@ -304,22 +306,25 @@ def fallen(spec, d, tilt_max: float, low: float) -> bool:
 
 
 def _high_level(loop: _NativeLoop, controller, pipe: list, d, out, w) -> walk.WalkInputs:
-    return runtime_inputs(controller, pipe, d, loop.spec, out, w, loop.dt)[0]
+    return runtime_inputs(controller, pipe, d, loop.spec, out, w, loop.dt, loop.plan)[0]
 
 
-def runtime_inputs(controller, pipe: list, d, spec, out, w, dt: float
+def runtime_inputs(controller, pipe: list, d, spec, out, w, dt: float, plan=None
                    ) -> tuple[walk.WalkInputs, runtime.Output]:
     """The runtime controller's step on the readings `sensors.latency_ticks` ticks old
     (`pipe`, oldest first, takes this tick's from `d`): (the walk's next inputs, the
-    runtime's output). `out` and `w` are the walk's output and state of this tick."""
+    runtime's output). `out` and `w` are the walk's output and state of this tick; `plan`
+    (w -> `walk.plan_reference`) gives a controller that needs it (`needs_plan`) the walk's
+    plan."""
     sd = d.sensordata
     pipe.append((sd[spec.gyro_adr:spec.gyro_adr + 3].copy(),
                  sd[spec.accel_adr:spec.accel_adr + 3].copy(),
                  sd[spec.encoder_adr].copy()))
     gyro, accel, encoders = pipe.pop(0)
+    ref = [np.asarray(x, np.float64) for x in plan(w)] if controller.needs_plan else [None] * 2
     r = controller.step(gyro, accel, encoders,
                         runtime.WalkPhase(int(out.ws), int(w.support),
-                                          bool(w.overridden & w.active)), dt)
+                                          bool(w.overridden & w.active), *ref), dt)
     arms = r.hip_offset * runtime.HIP_SIGN if controller.hip_arms else np.zeros(2)
     return walk.WalkInputs.zero()._replace(
         p_aux=jnp.asarray(r.p_aux, jnp.float32),

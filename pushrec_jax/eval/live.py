@@ -232,6 +232,7 @@ class LiveRobot:
         self.dt = 1.0 / self.cfg.sim.control_hz
         self.substeps = self.cfg.sim.substeps
         self.tau = float(params.tau)
+        self._plan = jax.jit(lambda w: walk.plan_reference(params, w))
         self.v_lo = np.asarray(params.v_lo, np.float64)   # the walk's command limits
         self.v_hi = np.asarray(params.v_hi, np.float64)
         c = self.cfg
@@ -331,7 +332,8 @@ class LiveRobot:
                 self._restart_controller()
         elif self.controller is not None:
             self._inputs, self._r = evaluate.runtime_inputs(
-                self.controller, self._pipe, self.data, self.spec, out, w, self.dt)
+                self.controller, self._pipe, self.data, self.spec, out, w, self.dt,
+                self._plan)
 
     def run_for(self, seconds: float) -> None:
         """Ticks until `seconds` more of simulated time have passed."""

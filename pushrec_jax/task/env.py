@@ -292,7 +292,9 @@ class PushRecoveryEnv(Env):
         rstate, inputs = recovery.step(self.cfg.recovery, carry.recovery, action, hip_q,
                                        loop.walk, carry.ws, self.dt,
                                        recovery.falling_y(loop.obs, self.params.tau),
-                                       est, recovery.step_geometry(self.params))
+                                       est, recovery.step_geometry(self.params),
+                                       walk.plan_reference(self.params, loop.walk)
+                                       if self.cfg.recovery.xi_reference == "plan" else None)
         key, sub = jax.random.split(carry.key)
         # Nominal trials skip the model edit altogether.
         variation = carry.variation if self.cfg.randomize.enabled else None
