@@ -174,18 +174,31 @@ def test_an_unstable_trial_is_a_fall_flagged_and_counted(robot):
 
 
 def test_the_state_step_mode_in_both_engines(robot, tmp_path):
-    """An export in the state step mode (the hand-tuned table's trigger and offsets, landing
-    at ξ from the pivot sole): the JAX controller in MJX and the runtime in MuJoCo C take
-    the same pushes: 1 N s survived in every direction, 4 N s nowhere."""
+    """An export in the state step mode (the hand-tuned table's triggers and offsets, the
+    landing from the estimate): the JAX controller in MJX and the runtime in MuJoCo C hold
+    and lose the same pushes, and in MuJoCo C the capture step is the state mode's."""
+    from pushrec_jax.deploy import runtime
+    from pushrec_jax.eval import evaluate
+
     cfg = config_lib.apply_overrides(config_lib.Config(), ["recovery.step_mode=state"])
     path = export.save(tmp_path / "state.npz", cfg, robot, policy.default_table(cfg.table))
-    assert export.load(path).recovery["step_mode"] == "state"
-    out = _run(str(path), "--directions", "4", "--magnitudes", "1", "--max-ns", "1.0",
+    out = _run(str(path), "--directions", "4", "--magnitudes", "2", "--max-ns", "1.6",
                "--json")
     assert out.returncode == 0, out.stderr[-2000:]
     r = json.loads(out.stdout)
-    assert r["max_impulse_ns_mjx"] == [1.0] * 4 == r["max_impulse_ns_mujoco"]
-    out = _run(str(path), "--directions", "4", "--magnitudes", "1", "--max-ns", "4.0",
-               "--json")
-    big = json.loads(out.stdout)
-    assert big["area_ns2_mujoco"] == 0.0 == big["area_ns2_mjx"]
+    # 0.8 N s everywhere; 1.6 sideways but not from ahead or behind, in both engines.
+    assert r["max_impulse_ns_mjx"] == [0.8, 1.6, 0.8, 1.6] == r["max_impulse_ns_mujoco"]
+    seen = []
+
+    class Recording(runtime.Controller):
+        def step(self, *args, **kwargs):
+            o = super().step(*args, **kwargs)
+            seen.append(o)
+            return o
+
+    mj = config_lib.apply_overrides(cfg, ["sim.dt_s=0.0005"])
+    ctl = Recording(export.load(path, robot))
+    fell = evaluate.mujoco_trials(mj, ctl, [[0.8, 0.0]])
+    stepped = [o for o in seen if o.ps_step]
+    assert not fell[0, 0] and stepped and all(o.step_from_sole for o in stepped)
+    assert max(o.step_target[0] for o in stepped) > 0.05   # ahead of the pivot sole
