@@ -25,8 +25,9 @@ mirrored for a left or right step. It is re-aimed every tick while the swing is 
 `xi_reaim_until` of its way (the swing foot only: the body keeps its plan), or latched
 (`xi_reaim` false). The step lasts τ ln(1 / d), d the share of the step's reach that ξ
 already covers (the capture point runs away as e^{t/τ}), within [capture_t_min_share, 1]
-of walk.capture_t_step_s (by default 1: never shortened). When it lands with ξ still outside the support polygon of both soles, the other foot steps
-next, up to `capture_steps_max` steps.
+of walk.capture_t_step_s (by default 1: never shortened). When it lands with ξ still
+outside the support polygon of both soles, the other foot steps next, up to
+`capture_steps_max` steps.
 """
 
 from __future__ import annotations

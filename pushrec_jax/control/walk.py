@@ -237,10 +237,11 @@ def plan_landing(p: WalkParams, feet, body, support, velocity, inputs: WalkInput
     feet (2, 3): foot poses (x m, y m, yaw rad) at the step's start; body (3,): the body
     point and yaw there; support: the support leg; velocity (3,): the command planned for
     (vx m/s, vy m/s, vyaw rad/s); use_override: land at the capture point instead, the body
-    point + `inputs.step_target` (m, body frame). Returns, walk frame: the swing foot's
-    landing pose (3,), the body point's end pose (3,) (the feet's midpoint after the step)
-    and the ZMP point in the support foot (2,, m). `walk_step` takes any function of this
-    signature as its `landing` (a `LandingRule`).
+    point + `inputs.step_target` (m, body frame), or with `inputs.step_from_sole` the
+    support sole + `inputs.step_target` (m, that foot's frame). Returns, walk frame: the
+    swing foot's landing pose (3,), the body point's end pose (3,) (the feet's midpoint
+    after the step) and the ZMP point in the support foot (2,, m). `walk_step` takes any
+    function of this signature as its `landing` (a `LandingRule`).
     """
     u_sup = feet[support]
     swing_left = support == RIGHT
