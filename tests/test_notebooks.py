@@ -14,28 +14,13 @@ NOTEBOOKS = sorted((Path(__file__).resolve().parent.parent / "notebooks").glob("
 EXPECTED = ["01_walk_and_push", "02_stability_region", "03_training_sweeps",
             "04_time_step_convergence"]
 runner = load_script("run_notebooks")
-# Committed stripped (SMALL = True, no outputs) until a full-size run of it is committed:
-# 03's full size trains 8 runs and a 16-setting sweep of 40 episodes (over an hour on the
-# 2-core CPU). Nothing else may be here.
-NOT_YET_EXECUTED = {"03_training_sweeps"}
 
 
 def test_every_notebook_is_there():
     assert [p.stem for p in NOTEBOOKS] == EXPECTED
 
 
-@pytest.mark.parametrize("path", [p for p in NOTEBOOKS if p.stem in NOT_YET_EXECUTED],
-                         ids=lambda p: p.stem)
-def test_not_yet_executed_is_stripped_at_small_size(path):
-    nb = nbformat.read(path, as_version=4)
-    code = [c for c in nb.cells if c.cell_type == "code"]
-    assert code[0].source.splitlines()[0] == "SMALL = True"
-    assert "pushrec" not in nb.metadata
-    assert all(c.outputs == [] and c.execution_count is None for c in code)
-
-
-@pytest.mark.parametrize("path", [p for p in NOTEBOOKS if p.stem not in NOT_YET_EXECUTED],
-                         ids=lambda p: p.stem)
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
 def test_committed_executed_at_full_size_of_this_code(path):
     """Its outputs are of its code as committed: a code cell changed after the last run
     (`python experiments/run_notebooks.py NAME`) fails here. Text and PNG outputs only,
