@@ -118,7 +118,8 @@ def main(argv=None) -> int:
     p.add_argument("--small", action="store_true", help="the suite's size (SMALL = True)")
     p.add_argument("--out", default=None, help="write the executed notebooks here "
                                                "(default: in place)")
-    p.add_argument("--timeout", type=float, default=3600, help="seconds per cell")
+    p.add_argument("--timeout", type=float, default=10800,
+                   help="seconds per cell (03's sweep cell runs 5,492 s on a 2-core CPU)")
     args = p.parse_args(argv)
     paths = sorted(NOTEBOOKS.glob("*.ipynb"))
     names = {q.stem for q in paths}
