@@ -551,21 +551,29 @@ def _leg_frame(raw, where) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(sign, np.float64), np.asarray(zero, np.float64)
 
 
-def _mass(raw, where) -> dict | None:
-    """The mass model (`MASS_SHAPES`), finite, masses >= 0 and the upper body's > 0; None
-    for a file before version 8."""
-    if not any(k in raw for k in MASS):
+def _group(raw, prefix: str, shapes: dict, what: str, where) -> dict | None:
+    """The fields `prefix` + each key of `shapes`, whole (all or none) and each finite floats
+    of its shape, as float64 by key; None when the file has none of them."""
+    if not any(f"{prefix}{k}" in raw for k in shapes):
         return None
     out = {}
-    for k, shape in MASS_SHAPES.items():
-        field = f"com_{k}"
+    for k, shape in shapes.items():
+        field = f"{prefix}{k}"
         if field not in raw:
-            raise ExportError(f"{where}: missing field '{field}' (the mass model is whole or "
-                              f"absent)")
+            raise ExportError(f"{where}: missing field '{field}' ({what} is whole or absent)")
         a = raw[field]
         if a.shape != shape or a.dtype.kind != "f" or not np.all(np.isfinite(a)):
             raise ExportError(f"{where}: field '{field}' must be finite floats of shape {shape}")
         out[k] = a.astype(np.float64)
+    return out
+
+
+def _mass(raw, where) -> dict | None:
+    """The mass model (`MASS_SHAPES`), finite, masses >= 0 and the upper body's > 0; None
+    for a file before version 8."""
+    out = _group(raw, "com_", MASS_SHAPES, "the mass model", where)
+    if out is None:
+        return None
     if not out["upper_kg"] > 0 or np.any(out["leg_kg"] < 0):
         raise ExportError(f"{where}: field 'com_upper_kg' must be > 0 and 'com_leg_kg' >= 0")
     out["upper_kg"] = float(out["upper_kg"])
@@ -575,18 +583,9 @@ def _mass(raw, where) -> dict | None:
 def _step(raw, where) -> dict | None:
     """The step geometry (`STEP_SHAPES`), finite, the reach and duration > 0, each sole box
     heel < toe and right < left; None for a file before version 9."""
-    if not any(k in raw for k in STEP):
+    out = _group(raw, "step_", STEP_SHAPES, "the step geometry", where)
+    if out is None:
         return None
-    out = {}
-    for k, shape in STEP_SHAPES.items():
-        field = f"step_{k}"
-        if field not in raw:
-            raise ExportError(f"{where}: missing field '{field}' (the step geometry is whole or "
-                              f"absent)")
-        a = raw[field]
-        if a.shape != shape or a.dtype.kind != "f" or not np.all(np.isfinite(a)):
-            raise ExportError(f"{where}: field '{field}' must be finite floats of shape {shape}")
-        out[k] = a.astype(np.float64)
     e = out["foot_edges_m"]
     if np.any(out["capture_reach_m"] <= 0) or not out["capture_t_step_s"] > 0 \
             or np.any(e[:, 0] >= e[:, 1]) or np.any(e[:, 2] >= e[:, 3]):
