@@ -67,7 +67,8 @@ def parse_args(argv):
         args.set = [*presets.robot_sets(presets.given_robot(args.robot, args.set)), *args.set]
         args.cfg = config_lib.apply_overrides(config_lib.Config(), args.set).validate()
         train.preset_config("gpu", args.set)
-        args.loaded_robot = presets.load_robot(args.cfg.robot, args.cfg.sim.dt_s)
+        args.loaded_robot = presets.load_robot(args.cfg.robot, args.cfg.sim.dt_s,
+                                               args.cfg.sim.leg_contacts)
     except config_lib.ConfigError as e:
         p.exit(2, f"bench: {e}\n")
     if args.sizes is not None:
@@ -331,7 +332,7 @@ def _robot_for(cfg, robot):
 
     if abs(robot.model.opt.timestep - cfg.sim.dt_s) < 1e-12:
         return robot
-    return robot_lib.load(cfg.robot, dt_s=cfg.sim.dt_s)
+    return robot_lib.load(cfg.robot, dt_s=cfg.sim.dt_s, leg_contacts=cfg.sim.leg_contacts)
 
 
 def _progress(args, line):

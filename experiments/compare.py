@@ -103,7 +103,8 @@ def parse(argv):
                     f"{robot!r}: compare runs of one robot")
         args.base = config_lib.apply_overrides(config_lib.Config(),
                                                presets.robot_sets(robot)).validate()
-        args.loaded_robot = presets.load_robot(args.base.robot, args.base.sim.dt_s)
+        args.loaded_robot = presets.load_robot(args.base.robot, args.base.sim.dt_s,
+                                               args.base.sim.leg_contacts)
         for label, d in runs.items():
             presets.check_export(str(d / "params.npz"), args.loaded_robot,
                                  f"--run {label}={d}")
@@ -224,7 +225,7 @@ def main(argv=None) -> int:
 
     if args.mujoco:
         fine = dataclasses.replace(base, sim=dataclasses.replace(base.sim, dt_s=0.0005))
-        fine_robot = robot_lib.load(base.robot, dt_s=0.0005)
+        fine_robot = robot_lib.load(base.robot, dt_s=0.0005, leg_contacts=base.sim.leg_contacts)
         t1 = time.perf_counter()
         for row in rows:
             k = row["policy"]

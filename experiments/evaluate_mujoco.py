@@ -104,8 +104,8 @@ def parse(argv):
         fine.validate()
         cfg.validate()
         # The robot at both time steps (MuJoCo C only); an export made for this model.
-        args.loaded_robot = presets.load_robot(cfg.robot, cfg.sim.dt_s)
-        args.fine_robot = presets.load_robot(cfg.robot, args.dt)
+        args.loaded_robot = presets.load_robot(cfg.robot, cfg.sim.dt_s, cfg.sim.leg_contacts)
+        args.fine_robot = presets.load_robot(cfg.robot, args.dt, cfg.sim.leg_contacts)
         if ex is not None:
             presets.check_export(args.params, args.loaded_robot)
     except (ConfigError, export.ExportError) as err:

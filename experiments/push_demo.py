@@ -84,7 +84,7 @@ def parse_args(argv):
             robot = presets.export_robot(ex, f"--recovery {args.recovery}", robot)
             if robot != cfg.robot:
                 cfg = config_lib.apply_overrides(cfg, presets.robot_sets(robot)).validate()
-        args.loaded_robot = presets.load_robot(cfg.robot, cfg.sim.dt_s)
+        args.loaded_robot = presets.load_robot(cfg.robot, cfg.sim.dt_s, cfg.sim.leg_contacts)
         if exported:
             presets.check_export(args.recovery, args.loaded_robot)
     except (config_lib.ConfigError, presets.export.ExportError) as err:

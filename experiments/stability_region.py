@@ -78,7 +78,8 @@ def parse(argv):
         cfg.validate()
         if args.figure and not Path(args.figure).parent.is_dir():
             raise ConfigError(f"--figure {args.figure}: no such folder")
-        args.loaded_robot = presets.load_robot(cfg.robot, cfg.sim.dt_s)   # MuJoCo C only
+        # MuJoCo C only
+        args.loaded_robot = presets.load_robot(cfg.robot, cfg.sim.dt_s, cfg.sim.leg_contacts)
         if args.params:   # made for this model (its MJCF hash)
             presets.check_export(args.params, args.loaded_robot)
     except (ConfigError, export.ExportError) as err:

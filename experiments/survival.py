@@ -84,7 +84,8 @@ def main(argv=None) -> int:
         cfg = config_lib.apply_overrides(config_lib.Config(), presets.robot_sets(args.robot))
         cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, walk=args.walk))
         cfg.validate()
-        robot = presets.load_robot(cfg.robot, cfg.sim.dt_s)   # MuJoCo C, before any JAX
+        # MuJoCo C, before any JAX
+        robot = presets.load_robot(cfg.robot, cfg.sim.dt_s, cfg.sim.leg_contacts)
     except config_lib.ConfigError as err:
         p.exit(2, f"survival: {err}\n")
 

@@ -114,7 +114,8 @@ def check(args, writer: bool = True):
         robot = presets.run_robot(out, robot)     # the run's robot unless one is named
     if robot is not None and robot != cfg.robot:
         cfg = presets.preset_config(args.preset, presets.robot_sets(robot) + sets)
-    loaded = presets.load_robot(cfg.robot, cfg.sim.dt_s)   # MuJoCo C, before any JAX
+    # MuJoCo C, before any JAX
+    loaded = presets.load_robot(cfg.robot, cfg.sim.dt_s, cfg.sim.leg_contacts)
     if init:
         presets.check_export(init, loaded, f"train.init={init}")
     return cfg, (folder.check_out_dir(out) if writer else Path(out))

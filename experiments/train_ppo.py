@@ -117,7 +117,8 @@ def parse_args(argv):
             if robot is not None and robot != cfg.robot:
                 cfg = build_config(args.preset, [*presets.robot_sets(robot), *args.overrides,
                                                  *seed])
-        presets.load_robot(cfg.robot, cfg.sim.dt_s)     # MuJoCo C, before any JAX
+        # MuJoCo C, before any JAX
+        presets.load_robot(cfg.robot, cfg.sim.dt_s, cfg.sim.leg_contacts)
         restore = None
         if args.restore is not None:
             from pushrec_jax.learn import ppo

@@ -144,9 +144,10 @@ def parse(argv):
         elif args.compare is not None:
             raise ConfigError("--compare is for --record (two robots side by side)")
         if args.compare not in (None, "none", "default"):
-            presets.check_export(args.compare, presets.load_robot(cfg.robot, args.dt),
+            presets.check_export(args.compare,
+                                 presets.load_robot(cfg.robot, args.dt, cfg.sim.leg_contacts),
                                  f"--compare {args.compare}")
-        args.loaded_robot = presets.load_robot(cfg.robot, args.dt)
+        args.loaded_robot = presets.load_robot(cfg.robot, args.dt, cfg.sim.leg_contacts)
         if args.params is not None:
             presets.check_export(args.params, args.loaded_robot, f"--params {args.params}")
         if args.walk is not None:

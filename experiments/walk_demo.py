@@ -44,7 +44,8 @@ def parse_args(argv):
         robot = presets.given_robot(args.robot, args.overrides)
         cfg = config_lib.apply_overrides(config_lib.Config(), [*presets.robot_sets(robot),
                                                                *args.overrides]).validate()
-        args.loaded_robot = presets.load_robot(cfg.robot, cfg.sim.dt_s)   # before any JAX
+        # before any JAX
+        args.loaded_robot = presets.load_robot(cfg.robot, cfg.sim.dt_s, cfg.sim.leg_contacts)
     except config_lib.ConfigError as err:
         p.exit(2, f"walk_demo: {err}\n")
     for name in ("vx", "vy", "vyaw", "seconds"):

@@ -25,6 +25,10 @@ class SimConfig:
 
     dt_s: float = 0.002        # physics step (MuJoCo timestep)
     control_hz: float = 50.0   # high-level + walk controller rate (paper: 50 Hz; robot: 60 Hz)
+    # The feet collide with each other and so do the shanks (frictionless contact pairs,
+    # robot.load): what a crossover step needs (walk.crossover). Off, only the feet touch
+    # anything, the floor, and the legs pass through each other.
+    leg_contacts: bool = False
 
     @property
     def substeps(self) -> int:
@@ -33,6 +37,9 @@ class SimConfig:
 
     def validate(self) -> None:
         _positive(self, "dt_s", "control_hz")
+        if not isinstance(self.leg_contacts, bool):
+            raise ConfigError(f"sim.leg_contacts must be true or false, got "
+                              f"{self.leg_contacts!r}")
         n = 1.0 / (self.control_hz * self.dt_s)
         if abs(n - round(n)) > 1e-6 or round(n) < 1:
             raise ConfigError(
@@ -131,13 +138,26 @@ class WalkConfig:
     capture_max_width_m: float | None = None   # foot (no crossing: the feet are 81 mm wide,
                                                # scales with the foot width); 0.18 m at most
     aux_return_hz: float | None = None   # scaled: 1.0 Hz: the p_aux displacement relaxes
+    # Crossover: a capture step whose landing lies past the support sole's centre line (a
+    # push toward the loaded foot) crosses in front of the support foot (behind it when the
+    # landing is behind): it lands up to `crossover_max_width_m` beyond that line and at
+    # least `crossover_clear_m` ahead of or behind the support sole, clear of its toe or
+    # heel, and the swing foot goes there around the support foot: forward first, then
+    # across. Needs sim.leg_contacts (the feet and shanks then collide). Scaled: 0.09 m
+    # (the foot's width and a centimetre), 0.14 m (its length and a centimetre).
+    crossover: bool = False
+    crossover_max_width_m: float | None = None
+    crossover_clear_m: float | None = None
 
     def validate(self) -> None:
         for n in ("t_step_s", "step_height_m", "aux_limit_m", "aux_return_hz",
                   "capture_max_step_m", "capture_min_width_m", "capture_max_width_m",
-                  "body_height_m", "tau_s", "foot_y_m", "capture_t_step_s"):
+                  "body_height_m", "tau_s", "foot_y_m", "capture_t_step_s",
+                  "crossover_max_width_m", "crossover_clear_m"):
             if getattr(self, n) is not None:
                 _positive(self, n)
+        if not isinstance(self.crossover, bool):
+            raise ConfigError(f"walk.crossover must be true or false, got {self.crossover!r}")
         if self.foot_x_m is not None and not math.isfinite(self.foot_x_m):
             raise ConfigError(f"walk.foot_x_m must be a finite number, got {self.foot_x_m!r}")
         lo_w, hi_w = self.capture_min_width_m, self.capture_max_width_m
@@ -573,6 +593,8 @@ SCALED: dict[str, tuple[Any, str]] = {
     "walk.capture_min_width_m": (0.07, "width"),
     "walk.capture_max_width_m": (0.18, "leg"),
     "walk.aux_return_hz": (1.0, "rate"),
+    "walk.crossover_max_width_m": (0.09, "width"),
+    "walk.crossover_clear_m": (0.14, "foot"),
     "recovery.p_aux_max_m": (0.03, "foot"),
     "recovery.x_capture_max_m": (0.15, "leg"),
     "recovery.hip_timeout_s": (0.3, "time"),
@@ -685,6 +707,9 @@ class Config:
         if set(self.es.learn_ws) != set(WS_NAMES) and not self.table.use_ws:
             raise ConfigError(f"es.learn_ws={list(self.es.learn_ws)} needs a table with a "
                               f"walk-state axis (table.use_ws=true, the large table)")
+        if self.walk.crossover and not self.sim.leg_contacts:
+            raise ConfigError("walk.crossover=true needs sim.leg_contacts=true (a crossover "
+                              "step with legs that pass through each other is not a step)")
         if self.es.hold_off and self.train.init == "zeros":
             raise ConfigError("es.hold_off=true with train.init=zeros leaves nothing to learn "
                               "(every entry of the zero table is off)")

@@ -37,17 +37,33 @@ def geo(walk_params):
     return recovery.step_geometry(walk_params)
 
 
-def test_support_polygon_holds_both_soles_and_the_gap(geo):
+def test_support_polygon_is_the_hull_of_both_soles(geo):
     e = np.asarray(geo.foot_edges)
     other = jnp.array([0.0, 0.08])               # the other sole 8 cm to the pivot's left
     inside = lambda xi: bool(recovery.in_support(jnp.asarray(xi), other, e[0], e[1]))  # noqa
     assert inside([0.0, 0.0]) and inside([0.0, 0.08]) and inside([0.0, 0.04])
     assert not inside([e[0, 1] + 0.01, 0.04])     # ahead of both toes
     assert not inside([0.0, e[0, 2] - 0.01])      # outside the pivot's outer edge
-    # The other foot a sole length ahead: the gap between them counts only where the x
-    # ranges overlap.
+    # The other foot a sole length ahead and 8 cm to the left (a crossover): the hull holds
+    # the diagonal between them, not the corners beside it.
     ahead = jnp.array([e[0, 1] - e[0, 0] + 0.01, 0.08])
-    assert not bool(recovery.in_support(jnp.array([e[0, 1] + 0.005, 0.04]), ahead, e[0], e[1]))
+    hull = lambda xi: bool(recovery.in_support(jnp.asarray(xi), ahead, e[0], e[1]))  # noqa
+    assert hull([e[0, 1] + 0.005, 0.04])          # between the toe and the other's heel
+    assert not hull([e[0, 1] + 0.005, e[0, 2] - 0.002])       # beside the pivot's corner
+    assert not hull([e[0, 0], e[0, 3] + 0.02])   # behind-left: outside the diagonal
+    assert hull([float(ahead[0]), 0.08]) and not hull([float(ahead[0]) + e[1, 1] + 0.01, 0.08])
+
+
+def test_the_runtime_hull_is_the_jax_one(robot, tmp_path, geo):
+    _, ctl = _state_controller(robot, tmp_path)
+    e = np.asarray(geo.foot_edges)
+    rng = np.random.default_rng(0)
+    for _ in range(300):
+        xi, other = rng.uniform(-0.2, 0.2, 2), rng.uniform(-0.2, 0.2, 2)
+        pivot = int(rng.integers(2))
+        want = bool(recovery.in_support(jnp.asarray(xi, jnp.float32), jnp.asarray(
+            other, jnp.float32), e[pivot], e[1 - pivot]))
+        assert ctl.in_support(xi, other, pivot) == want, (xi, other, pivot)
 
 
 def test_capture_step_shortens_as_xi_runs_away(geo):

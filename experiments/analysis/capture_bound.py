@@ -231,7 +231,8 @@ def measure(args, shed_cfg, model, directions):
     from pushrec_jax.eval import evaluate
     from pushrec_jax.sim import robot as robot_lib
 
-    robot = robot_lib.load(shed_cfg.robot, dt_s=shed_cfg.sim.dt_s)
+    robot = robot_lib.load(shed_cfg.robot, dt_s=shed_cfg.sim.dt_s,
+                           leg_contacts=shed_cfg.sim.leg_contacts)
     controller = None
     if args.shed_from == "default":
         table, _ = evaluate.named_table("default", shed_cfg.table, robot)

@@ -221,7 +221,8 @@ def main(argv=None) -> int:
             row["export"] = str(export.save(args.out / export_name(d, m), cfg, env.robot,
                                             table))
         if mujoco_cfg is not None and found.stood[p]:
-            robot_c = robot_c or robot_lib.load(mujoco_cfg.robot, dt_s=mujoco_cfg.sim.dt_s)
+            robot_c = robot_c or robot_lib.load(mujoco_cfg.robot, dt_s=mujoco_cfg.sim.dt_s,
+                                                leg_contacts=mujoco_cfg.sim.leg_contacts)
             ctl = evaluate.table_controller(mujoco_cfg, robot_c, table)
             mags = [round(m + o, 6) for o in args.ladder]
             fell = evaluate.mujoco_trials(mujoco_cfg, ctl, [env_lib.push_impulse(x, d)

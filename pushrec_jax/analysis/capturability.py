@@ -318,7 +318,7 @@ def measure_shed(cfg, controller, pushes_ns, robot=None, tau_s: float | None = N
     across each push (z x J / |J|), from the push to the end of the trial or the fall."""
 
 
-    robot = robot or robot_lib.load(cfg.robot, dt_s=cfg.sim.dt_s)
+    robot = robot or robot_lib.load(cfg.robot, dt_s=cfg.sim.dt_s, leg_contacts=cfg.sim.leg_contacts)
     m, spec = robot.model, robot.spec
     tau = float(walk.walk_params(cfg.walk, spec).tau) if tau_s is None else tau_s
     root = spec.torso_body_id

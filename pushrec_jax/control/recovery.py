@@ -83,17 +83,20 @@ def step_geometry(p: walk_lib.WalkParams) -> StepGeometry:
 
 def in_support(xi, other, edges_pivot, edges_other):
     """Whether ξ (2,, from the pivot sole, its frame) lies in the support polygon of both
-    soles: either sole box, or between them where their x ranges overlap. `other` (2,) is the
-    other sole from the pivot sole (the feet taken as parallel)."""
-    def box(e, o):
-        return ((xi[0] >= e[0] + o[0]) & (xi[0] <= e[1] + o[0])
-                & (xi[1] >= e[2] + o[1]) & (xi[1] <= e[3] + o[1]))
-    lo = jnp.maximum(edges_pivot[0], edges_other[0] + other[0])
-    hi = jnp.minimum(edges_pivot[1], edges_other[1] + other[0])
-    y_lo = jnp.minimum(edges_pivot[2], edges_other[2] + other[1])
-    y_hi = jnp.maximum(edges_pivot[3], edges_other[3] + other[1])
-    between = (xi[0] >= lo) & (xi[0] <= hi) & (xi[1] >= y_lo) & (xi[1] <= y_hi)
-    return box(edges_pivot, jnp.zeros(2)) | box(edges_other, other) | between
+    soles, the convex hull of the two sole boxes. `other` (2,) is the other sole from the
+    pivot sole (the feet taken as parallel). The hull of two boxes A, B is the union over
+    t in [0, 1] of the boxes (1 - t) A + t B, so ξ is inside where some t puts it in that
+    box: each edge is a linear bound on t."""
+    a = jnp.asarray(edges_pivot)
+    b = jnp.asarray(edges_other) + jnp.stack([other[0], other[0], other[1], other[1]])
+    # Lower edges: a + t (b - a) <= ξ; upper edges: a + t (b - a) >= ξ; as c t <= d.
+    c = jnp.stack([b[0] - a[0], a[1] - b[1], b[2] - a[2], a[3] - b[3]])
+    d = jnp.stack([xi[0] - a[0], a[1] - xi[0], xi[1] - a[2], a[3] - xi[1]])
+    safe = jnp.where(c == 0.0, 1.0, c)
+    hi = jnp.min(jnp.where(c > 0.0, d / safe, jnp.inf), initial=1.0)
+    lo = jnp.max(jnp.where(c < 0.0, d / safe, -jnp.inf), initial=0.0)
+    flat_ok = jnp.all(jnp.where(c == 0.0, d >= 0.0, True))
+    return flat_ok & (lo <= hi)
 
 
 def capture_duration(xi, geo: StepGeometry, min_share):

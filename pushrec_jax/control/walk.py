@@ -68,6 +68,9 @@ class WalkParams(NamedTuple):
     v_hi: jnp.ndarray
     aux_limit: jnp.ndarray
     capture_reach: jnp.ndarray  # (3,) capture step: max |dx|, min and max width from support
+    crossover: jnp.ndarray      # bool: a capture step may cross the support foot
+    crossover_reach: jnp.ndarray  # (2,) a crossover's max width past the support sole's
+                                  # centre line and its least |dx| (clear of the sole)
     aux_omega: jnp.ndarray      # rad/s
     torso_offset: jnp.ndarray   # (2,) torso origin from the body point, standing (torso frame)
     q_upper: jnp.ndarray        # (n - 12,) arm and head targets (standing pose)
@@ -118,6 +121,8 @@ def walk_params(cfg: WalkConfig, spec: RobotSpec) -> WalkParams:
         aux_limit=f32(cfg.aux_limit_m),
         capture_reach=f32([cfg.capture_max_step_m, cfg.capture_min_width_m,
                            cfg.capture_max_width_m]),
+        crossover=jnp.asarray(cfg.crossover),
+        crossover_reach=f32([cfg.crossover_max_width_m, cfg.crossover_clear_m]),
         aux_omega=f32(2 * np.pi * cfg.aux_return_hz),
         torso_offset=f32(-soles[:, :2].mean(axis=0) - np.array([cfg.foot_x_m, 0.0])),
         q_upper=f32(spec.q_stand[12:]),
@@ -260,8 +265,13 @@ def plan_landing(p: WalkParams, feet, body, support, velocity, inputs: WalkInput
     capture = body[:2] + _rot2(body[2]) @ (inputs.step_target + jnp.stack([0.0, side * p.foot_y]))
     rel_c = jnp.where(inputs.step_from_sole, inputs.step_target,
                       _rot2(u_sup[2]).T @ (capture - u_sup[:2]))
-    rel_c = jnp.stack([jnp.clip(rel_c[0], -p.capture_reach[0], p.capture_reach[0]),
-                       side * jnp.clip(side * rel_c[1], p.capture_reach[1], p.capture_reach[2])])
+    # Past the support sole's far edge, a crossover (walk.crossover).
+    far = jnp.where(swing_left, p.foot_edges[support, 2], p.foot_edges[support, 3])
+    rel_c = jnp.where(p.crossover & (side * rel_c[1] < side * far),
+                      crossover_landing(p, rel_c, side),
+                      jnp.stack([jnp.clip(rel_c[0], -p.capture_reach[0], p.capture_reach[0]),
+                                 side * jnp.clip(side * rel_c[1], p.capture_reach[1],
+                                                 p.capture_reach[2])]))
     swing_end = jnp.where(use_override, jnp.concatenate([u_sup[:2] + _rot2(u_sup[2]) @ rel_c,
                                                         u_sup[2:]]), swing_end)
     new_feet = jnp.where(swing_left, jnp.stack([swing_end, u_sup]), jnp.stack([u_sup, swing_end]))
@@ -271,6 +281,26 @@ def plan_landing(p: WalkParams, feet, body, support, velocity, inputs: WalkInput
     zmp_point = u_sup[:2] + _rot2(u_sup[2]) @ (p.support * jnp.stack([1.0, -side])
                                                + jnp.stack([0.0, p.foot_center_y[support]]))
     return swing_end, torso_end, zmp_point
+
+
+def crossover_landing(p: WalkParams, rel, side):
+    """A crossover's landing (2,) from the support sole (its frame), for an aim `rel` past
+    the sole's far edge (side +1 for a left swing foot): at most `crossover_max_width_m`
+    past its centre line, and ahead of the sole by at least `crossover_clear_m` (behind it
+    for an aim more than half that behind), within the capture step's reach."""
+    ahead = jnp.where(rel[0] < -0.5 * p.crossover_reach[1], -1.0, 1.0)
+    dx = jnp.clip(jnp.abs(rel[0]), jnp.minimum(p.crossover_reach[1], p.capture_reach[0]),
+                  p.capture_reach[0])
+    return jnp.stack([ahead * dx, side * jnp.maximum(side * rel[1], -p.crossover_reach[0])])
+
+
+def crossing(start, end, support_pose):
+    """Whether a swing from `start` to `end` (poses, walk frame) crosses the support foot
+    at `support_pose`: the two lie on opposite sides of it, in its frame."""
+    r = _rot2(support_pose[2]).T
+    y0 = (r @ (start[:2] - support_pose[:2]))[1]
+    y1 = (r @ (end[:2] - support_pose[:2]))[1]
+    return y0 * y1 < 0.0
 
 
 LandingRule = Callable[..., tuple]
@@ -508,7 +538,13 @@ def _swing_foot(p: WalkParams, s: WalkState, swing, ph):
     m, rad, walk frame) and each sole's height above the floor (2,, m)."""
     sigma = jnp.clip((ph - p.ph1) / (p.ph2 - p.ph1), 0.0, 1.0)
     swing_start = s.feet[swing]
-    swing_pose = swing_start + (s.swing_end - swing_start) * _smooth(sigma)
+    # A crossover goes around the support foot: along it in the first half of the swing,
+    # then across it in the second (walk.crossover).
+    around = p.crossover & crossing(swing_start, s.swing_end, s.feet[1 - swing])
+    share = jnp.where(around, jnp.stack([_smooth(jnp.clip(2 * sigma, 0.0, 1.0)),
+                                         _smooth(jnp.clip(2 * sigma - 1, 0.0, 1.0)),
+                                         _smooth(sigma)]), _smooth(sigma))
+    swing_pose = swing_start + (s.swing_end - swing_start) * share
     lift = jnp.where(s.active, p.step_height * 0.5 * (1 - jnp.cos(2 * jnp.pi * sigma)), 0.0)
     feet_now = s.feet.at[swing].set(jnp.where(s.active, swing_pose, s.feet[swing]))
     feet_z = jnp.zeros(2).at[swing].set(lift)

@@ -391,16 +391,22 @@ class Controller:
         return 1 - pivot
 
     def in_support(self, xi, other, pivot: int) -> bool:
-        """recovery.in_support: ξ (from the pivot sole) within either sole box or between them;
-        `other`, the other sole from the pivot sole."""
-        ep, eo = self.step_geo["foot_edges_m"][pivot], self.step_geo["foot_edges_m"][1 - pivot]
-
-        def box(e, o):
-            return (e[0] + o[0] <= xi[0] <= e[1] + o[0]) and (e[2] + o[1] <= xi[1] <= e[3] + o[1])
-        lo, hi = max(ep[0], eo[0] + other[0]), min(ep[1], eo[1] + other[0])
-        y_lo, y_hi = min(ep[2], eo[2] + other[1]), max(ep[3], eo[3] + other[1])
-        between = (lo <= xi[0] <= hi) and (y_lo <= xi[1] <= y_hi)
-        return box(ep, np.zeros(2)) or box(eo, other) or between
+        """recovery.in_support: ξ (from the pivot sole) within the convex hull of both sole
+        boxes; `other`, the other sole from the pivot sole."""
+        a = np.asarray(self.step_geo["foot_edges_m"][pivot], np.float64)
+        b = (np.asarray(self.step_geo["foot_edges_m"][1 - pivot], np.float64)
+             + np.array([other[0], other[0], other[1], other[1]]))
+        c = np.array([b[0] - a[0], a[1] - b[1], b[2] - a[2], a[3] - b[3]])
+        d = np.array([xi[0] - a[0], a[1] - xi[0], xi[1] - a[2], a[3] - xi[1]])
+        lo, hi = 0.0, 1.0
+        for ck, dk in zip(c, d):
+            if ck > 0:
+                hi = min(hi, dk / ck)
+            elif ck < 0:
+                lo = max(lo, dk / ck)
+            elif dk < 0:
+                return False
+        return lo <= hi
 
     def capture_duration(self, xi) -> float:
         """recovery.capture_duration: τ ln(1 / d) within [min share, 1] x the capture step's."""

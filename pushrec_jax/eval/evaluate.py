@@ -167,7 +167,10 @@ def mujoco_trial_records(cfg, controller, pushes_ns, phase_ticks=(0,), robot=Non
     the state and go on); a start that went unstable while settling makes every trial from
     it one. A trial that trips none runs exactly as it would without the check.
     """
-    loop = _native_loop(cfg, robot or robot_lib.load(cfg.robot, dt_s=cfg.sim.dt_s))
+    robot = robot or robot_lib.load(cfg.robot, dt_s=cfg.sim.dt_s,
+                                    leg_contacts=cfg.sim.leg_contacts)
+    robot_lib.check_leg_contacts(robot, cfg.sim.leg_contacts)
+    loop = _native_loop(cfg, robot)
     warm = int(round(warmup_s / loop.dt))
     fell = np.zeros((len(phase_ticks), len(pushes_ns)), bool)
     unstable = np.zeros_like(fell)
@@ -418,6 +421,6 @@ def _mujoco_phase(path: str, walk_name: str, grid: trial.Grid, dt_s: float):
         sim=dataclasses.replace(cfg.sim, dt_s=dt_s),
         sensors=dataclasses.replace(s, latency_max_ticks=None),
         randomize=dataclasses.replace(cfg.randomize, enabled=False)).validate()
-    robot = robot_lib.load(export.robot_of(ex), dt_s=dt_s)
+    robot = robot_lib.load(export.robot_of(ex), dt_s=dt_s, leg_contacts=cfg.sim.leg_contacts)
     sweep = mujoco_sweep(cfg, runtime.Controller.load(path, robot), grid, robot)
     return sweep.region.survived, sweep.unstable

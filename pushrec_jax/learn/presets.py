@@ -138,11 +138,12 @@ def robot_sets(robot: str | None) -> list[str]:
     return [] if robot is None else [f"robot={robot}"]
 
 
-def load_robot(robot: str, dt_s: float | None = None) -> robot_lib.Robot:
-    """`sim.robot.load(robot, dt_s)` (MuJoCo C: no JAX); its RobotError (an unknown robot, a
-    broken description or model: one line) as a ConfigError."""
+def load_robot(robot: str, dt_s: float | None = None,
+               leg_contacts: bool = False) -> robot_lib.Robot:
+    """`sim.robot.load(robot, dt_s, leg_contacts)` (MuJoCo C: no JAX); its RobotError (an
+    unknown robot, a broken description or model: one line) as a ConfigError."""
     try:
-        return robot_lib.load(robot, dt_s=dt_s)
+        return robot_lib.load(robot, dt_s=dt_s, leg_contacts=leg_contacts)
     except robot_lib.RobotError as err:
         raise ConfigError(str(err)) from None
 

@@ -101,7 +101,8 @@ class Trainer:
 
     def __init__(self, cfg: Config, robot=None, devices=None):
         self.cfg = cfg.validate()
-        robot = robot or robot_lib.load(cfg.robot, dt_s=cfg.sim.dt_s)
+        robot = robot or robot_lib.load(cfg.robot, dt_s=cfg.sim.dt_s,
+                                        leg_contacts=cfg.sim.leg_contacts)
         size = robot.spec.scale
         run_cfg = config_lib.resolved(cfg, size)    # the defaults set for this robot
         # Each episode's candidates x pushes are split over these (all, by default; one
@@ -163,7 +164,8 @@ class Trainer:
                 self.val_env = self.env
             else:
                 vcfg = dataclasses.replace(cfg, sim=dataclasses.replace(cfg.sim, dt_s=vdt))
-                self.val_env = PushRecoveryEnv(vcfg, robot_lib.load(cfg.robot, dt_s=vdt))
+                self.val_env = PushRecoveryEnv(vcfg, robot_lib.load(
+                    cfg.robot, dt_s=vdt, leg_contacts=cfg.sim.leg_contacts))
             self.val_grid = runs.region_grid(cfg, self.val_env)
             self._val_trials = jax.jit(self._val_trials_fn, in_shardings=rep,
                                        out_shardings=rep)
@@ -476,7 +478,7 @@ def train(cfg: Config, out: str | os.PathLike, seed: int = 0, resume: bool = Fal
     if trainer is None:
         if robot is None:
             say("loading the model")
-            robot = robot_lib.load(cfg.robot, dt_s=cfg.sim.dt_s)
+            robot = robot_lib.load(cfg.robot, dt_s=cfg.sim.dt_s, leg_contacts=cfg.sim.leg_contacts)
         say("building the env and its start states (compiled, or loaded from the cache)")
         trainer = Trainer(cfg, robot)
     val_pushes = trainer.validation_pushes(seed) if cfg.train.select_best else None

@@ -81,6 +81,9 @@ class RobotDescription:
     accel_sensor: str
     stand_key: str
     kp_numeric: str              # custom numeric holding the servo P gain (N*m/rad)
+    # Optional (left, right): the shank geoms, which `load(leg_contacts=True)` lets touch
+    # each other, as it does the feet (capsules or boxes: pairs MJX collides).
+    shank_geoms: tuple[str, ...] = ()
 
     @property
     def joints(self) -> tuple[str, ...]:
@@ -88,7 +91,8 @@ class RobotDescription:
 
 
 _NAME_LISTS = {"left_leg": N_LEG, "right_leg": N_LEG, "left_arm": None, "right_arm": None,
-               "head": None, "sole_sites": 2, "foot_geoms": 2}
+               "head": None, "sole_sites": 2, "foot_geoms": 2, "shank_geoms": 2}
+_OPTIONAL = ("shank_geoms",)
 _NAMES = ("torso_body", "imu_site", "push_site", "gyro_sensor", "accel_sensor", "stand_key",
           "kp_numeric")
 
@@ -107,9 +111,12 @@ def read_description(path: str | Path) -> RobotDescription:
     if not isinstance(data, dict):
         raise RobotError(f"{path}: a robot description is a JSON object")
     fields = {f.name for f in dataclasses.fields(RobotDescription)}
-    unknown, missing = sorted(set(data) - fields), sorted(fields - set(data))
+    unknown = sorted(set(data) - fields)
+    missing = sorted(fields - set(data) - set(_OPTIONAL))
     problems = [f"unknown key '{k}'" for k in unknown] + [f"missing key '{k}'" for k in missing]
     for key, n in _NAME_LISTS.items():
+        if key in _OPTIONAL and key not in data:
+            continue
         v = data.get(key, [])
         if not (isinstance(v, list) and all(isinstance(x, str) and x for x in v)) \
                 or (n is not None and len(v) != n):
@@ -256,16 +263,36 @@ class RobotSpec:
         return slice(N_LEG * side, N_LEG * (side + 1))
 
 
-def load_model(path: str | Path) -> mujoco.MjModel:
-    """Compile an MJCF file; a missing or malformed file raises a one-line RobotError."""
+# The leg contacts' condim: 1, frictionless (the feet and shanks slide off each other),
+# one constraint row a contact where condim 3 takes four under the pyramidal cone.
+LEG_CONTACT_CONDIM = 1
+
+
+def load_model(path: str | Path, pairs: tuple[tuple[str, str], ...] = ()) -> mujoco.MjModel:
+    """Compile an MJCF file, with a contact pair (`LEG_CONTACT_CONDIM`) added for each
+    (geom, geom) of `pairs`; a missing or malformed file raises a one-line RobotError."""
     path = Path(path)
     if not path.is_file():
         raise RobotError(f"MJCF not found: {path}")
     try:
-        return mujoco.MjModel.from_xml_path(str(path))
+        if not pairs:
+            return mujoco.MjModel.from_xml_path(str(path))
+        spec = mujoco.MjSpec.from_file(str(path))
+        for a, b in pairs:
+            spec.add_pair(name=f"{a}__{b}", geomname1=a, geomname2=b,
+                          condim=LEG_CONTACT_CONDIM)
+        return spec.compile()
     except ValueError as err:  # MuJoCo's parse / compile errors
         detail = " ".join(str(err).split())
         raise RobotError(f"cannot load MJCF {path}: {detail}") from None
+
+
+def leg_contact_pairs(desc: RobotDescription) -> tuple[tuple[str, str], ...]:
+    """The pairs `load(leg_contacts=True)` adds: foot with foot, shank with shank."""
+    if len(desc.shank_geoms) != 2:
+        raise RobotError(f"robot {desc.name!r}: sim.leg_contacts needs 'shank_geoms' (left, "
+                         f"right) in its {DESCRIPTION_FILE}")
+    return (tuple(desc.foot_geoms), tuple(desc.shank_geoms))
 
 
 def _ids(model, obj, names) -> tuple[list[int], list[str]]:
@@ -286,7 +313,7 @@ def _missing_names(model: mujoco.MjModel, desc: RobotDescription) -> list[str]:
         ("joint", ot.mjOBJ_JOINT, desc.joints),
         ("body", ot.mjOBJ_BODY, (desc.torso_body,)),
         ("site", ot.mjOBJ_SITE, (desc.imu_site, desc.push_site) + tuple(desc.sole_sites)),
-        ("geom", ot.mjOBJ_GEOM, tuple(desc.foot_geoms)),
+        ("geom", ot.mjOBJ_GEOM, tuple(desc.foot_geoms) + tuple(desc.shank_geoms)),
         ("sensor", ot.mjOBJ_SENSOR, (desc.gyro_sensor, desc.accel_sensor)),
         ("keyframe", ot.mjOBJ_KEY, (desc.stand_key,)),
         ("numeric", ot.mjOBJ_NUMERIC, (desc.kp_numeric,)),
@@ -632,6 +659,7 @@ class Robot:
 
     model: mujoco.MjModel
     spec: RobotSpec
+    leg_contacts: bool = False   # the feet touch each other, and the shanks (`load`)
 
     @functools.cached_property
     def mjx_model(self):
@@ -645,14 +673,25 @@ class Robot:
 
 
 def load(robot: "str | Path | RobotDescription" = DEFAULT_ROBOT,
-         dt_s: float | None = None) -> Robot:
+         dt_s: float | None = None, leg_contacts: bool = False) -> Robot:
     """Load `robot` (a shipped robot's name, a `robot.json` or its folder, or a
-    description) and build its spec; `dt_s` overrides the physics time step."""
+    description) and build its spec; `dt_s` overrides the physics time step. With
+    `leg_contacts` (`sim.leg_contacts`) the feet collide with each other and so do the
+    shanks (`leg_contact_pairs`); otherwise only the feet touch anything, the floor."""
     desc = description(robot)
-    model = load_model(desc.mjcf)
+    model = load_model(desc.mjcf, leg_contact_pairs(desc) if leg_contacts else ())
     if dt_s is not None:
         model.opt.timestep = dt_s
-    return Robot(model, build_spec(model, desc))
+    return Robot(model, build_spec(model, desc), bool(leg_contacts))
+
+
+def check_leg_contacts(robot: Robot, leg_contacts: bool) -> None:
+    """A robot handed to an env or a MuJoCo C loop must have the contacts its config asks
+    for (`sim.leg_contacts`): a one-line ValueError if not."""
+    if robot.leg_contacts != bool(leg_contacts):
+        raise ValueError(f"the robot was loaded with leg_contacts={robot.leg_contacts}, its "
+                         f"config has sim.leg_contacts={bool(leg_contacts)}: load it with "
+                         f"robot.load(..., leg_contacts=cfg.sim.leg_contacts)")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -102,7 +102,9 @@ class PushRecoveryEnv(Env):
     def __init__(self, cfg: Config | None = None, robot: robot_lib.Robot | None = None,
                  rules: rollout.Rules | None = None):
         cfg = (cfg or Config()).validate()
-        self.robot = robot or robot_lib.load(cfg.robot, dt_s=cfg.sim.dt_s)
+        self.robot = robot or robot_lib.load(cfg.robot, dt_s=cfg.sim.dt_s,
+                                             leg_contacts=cfg.sim.leg_contacts)
+        robot_lib.check_leg_contacts(self.robot, cfg.sim.leg_contacts)
         # The defaults that scale with the robot, set for this one (config.resolved).
         self.cfg = config_lib.resolved(cfg, self.robot.spec.scale)
         self.spec = self.robot.spec
