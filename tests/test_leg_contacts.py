@@ -162,3 +162,38 @@ def test_the_crossover_goes_around_the_support_foot(cross_params):
     # A step that does not cross keeps the one smooth path.
     s2 = s._replace(swing_end=s.feet[swing] + jnp.asarray([0.05, -0.02, 0.0]))
     assert not bool(walk.crossing(s2.feet[swing], s2.swing_end, s2.feet[sup]))
+
+
+@pytest.fixture(scope="module")
+def screen_probe():
+    from conftest import load_script
+
+    return load_script("analysis/crossover_screen")
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--variant", "oops"], "want NAME=KEY=VALUE"),
+    (["--variant", "x=walk.crossover=true"], "variant x: walk.crossover=true needs sim.leg"),
+    (["--directions", "90,east"], "not a list of numbers"),
+    (["--magnitudes", "nan"], "not finite"),
+    (["--phases", "0"], "--phases must be >= 1"),
+    (["--params", "/no/such/table.npz"], "/no/such/table.npz"),
+])
+def test_the_screen_refuses_bad_input_in_one_line(screen_probe, argv, message, capsys):
+    assert screen_probe.main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and len(err.splitlines()) == 1, err
+
+
+@pytest.mark.slow
+def test_the_walks_feet_brush_when_they_can_touch(screen_probe, capsys):
+    """The bare walk's feet, 9.8 mm apart at the stance, meet in its swing once they can
+    (MuJoCo C, a push too small to step for): what the walk's width costs with contacts."""
+    assert screen_probe.main(["--walk", "forward", "--directions", "90", "--magnitudes", "0.05",
+                              "--variant", "touching=sim.leg_contacts=true", "--json"]) == 0
+    import json
+
+    out = json.loads(capsys.readouterr().out)["variants"]["touching"]
+    assert out["max_impulse_ns"] == [0.05]
+    assert out["leg_contacts"]["foot"]["trials"] == 1
+    assert 0 < out["leg_contacts"]["foot"]["deepest_mm"] < 10

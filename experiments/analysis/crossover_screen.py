@@ -39,14 +39,18 @@ def parse_variant(text: str) -> tuple[str, list[str]]:
     return name, [s for s in rest.split(",") if s]
 
 
-def screen(params: str, sets: list[str], walk: str, directions, magnitudes, phases, dt_s):
-    """(largest survived per direction (D,), trials with a leg contact) for one variant."""
+def variant_config(ex, sets: list[str], walk: str, dt_s: float):
+    """The export's config with a variant's overrides, at `walk` and `dt_s`, validated."""
+    cfg = config_lib.from_dict(config_lib.Config, ex.config)
+    return config_lib.apply_overrides(cfg, list(sets) + [f"env.walk={walk}",
+                                                          f"sim.dt_s={dt_s}"]).validate()
+
+
+def screen(ex, cfg, directions, magnitudes, phases):
+    """(largest survived per direction (D,), the leg contacts seen) for one variant."""
     from pushrec_jax.eval import evaluate   # boundary: JAX after the arguments are checked
 
-    ex = export.load(params)
-    cfg = config_lib.from_dict(config_lib.Config, ex.config)
-    cfg = config_lib.apply_overrides(cfg, list(sets) + [f"env.walk={walk}",
-                                                         f"sim.dt_s={dt_s}"]).validate()
+    walk, dt_s = cfg.env.walk, cfg.sim.dt_s
     robot = robot_lib.load(export.robot_of(ex), dt_s=dt_s, leg_contacts=cfg.sim.leg_contacts)
     with tempfile.TemporaryDirectory() as tmp:
         path = export.save(Path(tmp) / "variant.npz", cfg, robot, export.table_params(ex))
@@ -67,7 +71,10 @@ def screen(params: str, sets: list[str], walk: str, directions, magnitudes, phas
     d = np.radians(np.asarray(directions, float))
     mags = np.asarray(magnitudes, float)
     pushes = np.stack([np.outer(np.cos(d), mags), np.outer(np.sin(d), mags)], -1).reshape(-1, 2)
-    ticks = tuple(range(0, 14, max(1, 14 // phases)))[:phases] if walk != "stop" else (0,)
+    # The walk phases as the MJX grid spreads them (trial.Grid.for_env): ticks into a step.
+    n = int(round(ex.walk_t_step_s * cfg.sim.control_hz))
+    ticks = (tuple(int(t) for t in np.linspace(0, n, min(phases, n), endpoint=False))
+             if walk != "stop" else (0,))
     fell = evaluate.mujoco_trials(cfg, ctl, pushes, ticks, robot,
                                   observe=observe if pairs else None)
     fell = fell.reshape(len(ticks), len(d), len(mags)).any(axis=0)
@@ -75,6 +82,16 @@ def screen(params: str, sets: list[str], walk: str, directions, magnitudes, phas
                      for f in fell])
     return best, {n: {"trials": len(t), "deepest_mm": round(-1000 * deepest[n], 1)}
                   for n, t in touched.items()}
+
+
+def _numbers(flag: str, text: str) -> list[float]:
+    try:
+        out = [float(x) for x in text.split(",")]
+    except ValueError:
+        raise ConfigError(f"{flag} {text!r}: not a list of numbers") from None
+    if not all(np.isfinite(out)):
+        raise ConfigError(f"{flag} {text!r}: not finite")
+    return out
 
 
 def main(argv=None) -> int:
@@ -90,22 +107,23 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     try:
         variants = [parse_variant(v) for v in (args.variant or ["as exported="])]
-        directions = [float(x) for x in args.directions.split(",")]
-        magnitudes = sorted(float(x) for x in args.magnitudes.split(","))
-        if args.phases < 1 or not magnitudes or min(magnitudes) <= 0:
-            raise ConfigError("--phases must be >= 1 and --magnitudes positive numbers")
-        export.load(args.params)
+        directions = _numbers("--directions", args.directions)
+        magnitudes = sorted(_numbers("--magnitudes", args.magnitudes))
+        if args.phases < 1 or min(magnitudes) <= 0 or not args.dt > 0:
+            raise ConfigError("--phases must be >= 1, --magnitudes and --dt positive")
+        ex = export.load(args.params)
+        cfgs = []
+        for name, sets in variants:
+            try:
+                cfgs.append(variant_config(ex, sets, args.walk, args.dt))
+            except ConfigError as err:
+                raise ConfigError(f"variant {name}: {err}") from None
     except (ConfigError, ValueError) as err:
         print(f"crossover_screen: {err}", file=sys.stderr)
         return 2
     rows = {}
-    for name, sets in variants:
-        try:
-            best, touched = screen(args.params, sets, args.walk, directions, magnitudes,
-                                   args.phases, args.dt)
-        except ConfigError as err:
-            print(f"crossover_screen: variant {name}: {err}", file=sys.stderr)
-            return 2
+    for (name, _), cfg in zip(variants, cfgs):
+        best, touched = screen(ex, cfg, directions, magnitudes, args.phases)
         rows[name] = {"max_impulse_ns": [round(float(x), 3) for x in best],
                       "leg_contacts": touched}
         if not args.json:
