@@ -26,7 +26,7 @@ mirrored for a left or right step. It is re-aimed every tick while the swing is 
 (`xi_reaim` false). The step lasts τ ln(1 / d), d the share of the step's reach that ξ
 already covers (the capture point runs away as e^{t/τ}), within [capture_t_min_share, 1]
 of walk.capture_t_step_s (by default 1: never shortened). When it lands with ξ still
-outside the support polygon of both soles, the other foot steps next, up to
+outside the support polygon (the hull of both soles), the other foot steps next, up to
 `capture_steps_max` steps.
 """
 
@@ -188,7 +188,7 @@ def step(cfg: RecoveryConfig, state: RecoveryState, action: Action, hip_q, walk_
     landing, step_t = target_step, jnp.float32(0.0)
     if state_mode:
         xi = sensed.c_feet + geo.tau * sensed.c_dot     # (2, 2) ξ from each sole
-        # Landed with ξ outside both soles: the other foot steps next, the offset mirrored.
+        # Landed with ξ outside the hull of both soles: the other foot steps next, mirrored.
         pivot_now = jnp.clip(state.swing_leg, 0, 1)     # the foot that has just landed
         other = sensed.c_feet[pivot_now] - sensed.c_feet[1 - pivot_now]
         outside = ~in_support(xi[pivot_now], other, geo.foot_edges[pivot_now],
