@@ -23,13 +23,12 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[2]
-sys.path.insert(0, str(ROOT))
+from pushrec_jax import config as config_lib
+from pushrec_jax.config import ConfigError
+from pushrec_jax.deploy import export, runtime
+from pushrec_jax.sim import robot as robot_lib
 
-from pushrec_jax import config as config_lib  # noqa: E402
-from pushrec_jax.config import ConfigError  # noqa: E402
-from pushrec_jax.deploy import export, runtime  # noqa: E402
-from pushrec_jax.sim import robot as robot_lib  # noqa: E402
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def parse_variant(text: str) -> tuple[str, list[str]]:
@@ -48,7 +47,8 @@ def variant_config(ex, sets: list[str], walk: str, dt_s: float):
 
 def screen(ex, cfg, directions, magnitudes, phases):
     """(largest survived per direction (D,), the leg contacts seen) for one variant."""
-    from pushrec_jax.eval import evaluate   # boundary: JAX after the arguments are checked
+    from pushrec_jax.eval import evaluate  # boundary: JAX after the arguments are checked
+    from pushrec_jax.task import trial  # boundary: JAX after the arguments are checked
 
     walk, dt_s = cfg.env.walk, cfg.sim.dt_s
     robot = robot_lib.load(export.robot_of(ex), dt_s=dt_s, leg_contacts=cfg.sim.leg_contacts)
@@ -78,8 +78,7 @@ def screen(ex, cfg, directions, magnitudes, phases):
     fell = evaluate.mujoco_trials(cfg, ctl, pushes, ticks, robot,
                                   observe=observe if pairs else None)
     fell = fell.reshape(len(ticks), len(d), len(mags)).any(axis=0)
-    best = np.array([mags[:np.argmax(f)].max(initial=0.0) if f.any() else mags.max()
-                     for f in fell])
+    best = trial.largest_survived(mags, ~fell)
     return best, {n: {"trials": len(t), "deepest_mm": round(-1000 * deepest[n], 1)}
                   for n, t in touched.items()}
 
